@@ -104,8 +104,8 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
             return time.perf_counter() - t
         run(2)                                           # compile / warm
         # per step = difference of a long and a short run (removes run() set-up and first force call)
-        n1, n2 = 5, 25
-        best = min((run(n2) - run(n1)) / (n2 - n1) for _ in range(max(1, repeat // 2)))
+        n1, n2 = 5, 45
+        best = min((run(n2) - run(n1)) / (n2 - n1) for _ in range(max(1, repeat)))
         key = "fecrk_ns_per_element_cycle" if nt == 1 else f"{'two' if nt == 2 else nt}_thread_ns_per_element_cycle"
         out[key] = best / n_cells * 1e9
     numba.set_num_threads(1)

@@ -180,24 +180,16 @@ def walsh_forward_t(x0, x1, x2, x3, x4, x5, x6, x7):
 
 
 @numba.njit(cache=True)
+def inverse_butterfly_t(c0, ce, cx, cxe):
+    """Last two stages of the inverse transform: four nodal values from four partial sums."""
+    return ((c0 - ce) - (cx - cxe), (c0 - ce) + (cx - cxe), (c0 + ce) + (cx + cxe), (c0 + ce) - (cx + cxe))
+
+
+@numba.njit(cache=True)
 def walsh_inverse_s(f0, f1, f2, f3, f4, f5, f6, f7):
     """f_I = sum_k Lambda_k(I) F_k for one component (the transpose butterfly): the eight nodal values."""
-    c0 = f0 - f3
-    ce = f2 - f4
-    cx = f1 - f5
-    cxe = f6 - f7
-    b0 = (c0 - ce) - (cx - cxe)
-    b1 = (c0 - ce) + (cx - cxe)
-    b3 = (c0 + ce) - (cx + cxe)
-    b2 = (c0 + ce) + (cx + cxe)
-    c0 = f0 + f3
-    ce = f2 + f4
-    cx = f1 + f5
-    cxe = f6 + f7
-    t4 = (c0 - ce) - (cx - cxe)
-    t5 = (c0 - ce) + (cx - cxe)
-    t7 = (c0 + ce) - (cx + cxe)
-    t6 = (c0 + ce) + (cx + cxe)
+    b0, b1, b2, b3 = inverse_butterfly_t(f0 - f3, f2 - f4, f1 - f5, f6 - f7)
+    t4, t5, t6, t7 = inverse_butterfly_t(f0 + f3, f2 + f4, f1 + f5, f6 + f7)
     return (b0, b1, b2, b3, t4, t5, t6, t7)
 
 
@@ -280,6 +272,39 @@ def _corner_det(o, a, c, e):
     v = (c[0] - o[0], c[1] - o[1], c[2] - o[2])
     w = (e[0] - o[0], e[1] - o[1], e[2] - o[2])
     return u[0] * (v[1] * w[2] - v[2] * w[1]) - u[1] * (v[0] * w[2] - v[2] * w[0]) + u[2] * (v[0] * w[1] - v[1] * w[0])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def jacobian_surely_positive_t(A1, A2, A3, A4, A5, A6, A7):
+    """Cheap sufficient test that the trilinear Jacobian is positive everywhere in the cell.
+
+    With the transforms A_k, dx/dxi = (A1 + zeta A5 + eta A6 + eta zeta A7) / 8, dx/deta =
+    (A2 + zeta A4 + xi A6 + xi zeta A7) / 8, dx/dzeta = (A3 + eta A4 + xi A5 + xi eta A7) / 8, so
+    J = J0 + E with J0 = [A1 A2 A3] / 8. det J keeps the sign of det J0 > 0 while ||J0^-1 E||_F < 1.
+    J0^-1 E has entries r_i . e_j / T (r_i the rows A2 x A3, A3 x A1, A1 x A2 of adj, T = [A1, A2, A3],
+    e_j the distortion columns), bounded over the cell by sums of |r_i . A_k|: an affine-invariant
+    test (elongated or sheared cells pass as easily as cubes). True proves every corner Jacobian
+    positive (about 120 flops against 200 for the eight corners); False proves nothing, and the
+    caller runs :func:`min_corner_jacobian_t`.
+    """
+    r1 = cross_t(A2, A3)
+    bound = (distortion_row_t(r1, A4, A5, A6, A7) + distortion_row_t(cross_t(A3, A1), A4, A5, A6, A7)
+             + distortion_row_t(cross_t(A1, A2), A4, A5, A6, A7))
+    triple = _dot_t(A1, r1)
+    return triple > 0.0 and bound < triple * triple
+
+
+@numba.njit(cache=True)
+def distortion_row_t(r, A4, A5, A6, A7):
+    """Squared bounds of one row r . e_j of (T J0^-1 E) over the cell (see :func:`jacobian_surely_positive_t`)."""
+    b4 = abs(_dot_t(r, A4))
+    b5 = abs(_dot_t(r, A5))
+    b6 = abs(_dot_t(r, A6))
+    b7 = abs(_dot_t(r, A7))
+    m1 = b5 + b6 + b7
+    m2 = b4 + b6 + b7
+    m3 = b4 + b5 + b7
+    return m1 * m1 + m2 * m2 + m3 * m3
 
 
 @numba.njit(cache=True)

@@ -15,8 +15,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fecrk.fe import (max_face_area_t, min_corner_jacobian_t, velocity_gradient_t, volume_derivatives_t,
-                      walsh_forward_t, walsh_inverse_s)
+from fecrk.fe import (_comb_t, _dot_t, _face_area2, _grad_row, cross_t, distortion_row_t, inverse_butterfly_t,
+                      min_corner_jacobian_t, walsh_forward_t)
+from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.dispatch import material_update
 
 FAIL_NONE = 0
@@ -80,217 +81,484 @@ def point_time_step(vol, area, modulus, rho, tr_d, bulk_quadratic, bulk_linear):
     return length / (qb + np.sqrt(qb * qb + c * c))
 
 
+# ---- The FE point loop in SIMD batches -----------------------------------------------------------
+#
+# Cells are processed BATCH at a time in a structure-of-arrays scratch ``w`` (one row of BATCH doubles
+# per quantity, row r of cell c at w[r * BATCH + c]). Gathers, the material call and the scatter are
+# scalar loops; the two arithmetic phases (kinematics, forces) are loops over the batch that LLVM
+# vectorises (4 cells per AVX2 instruction). Three rules keep them vectorisable with numba 0.56:
+# each is its own function with a run-time trip count, it touches no array but ``w`` (one base pointer
+# and compile-time row offsets, so LLVM needs no aliasing checks), and it calls only helpers small
+# enough for LLVM to inline (a call that returns a tuple stops the vectoriser). The arithmetic is the
+# scalar kernel's, operation for operation, so results are bit-for-bit those of one point at a time.
+
+#: Cells per batch: about 60 KB of scratch, resident in L1/L2
+BATCH = 64
+_X = 0          # 24 rows: x of node I, component i at _X + 3 I + i (end of step)
+_V = 24         # 24 rows: v^{n+1/2}
+_S = 48         # 6 rows: stress (rotated, then updated by the material)
+_SR = 54        # 6 rows: rotated stress before the material update
+_E = 60         # 6 rows: strain increment D dt (as the material left it)
+_VMID = 66      # mid-step volume
+_LEN = 67       # mid-step element length V_mid^(1/3)
+_RHO = 68       # reference density
+_VOL0 = 69      # reference volume (0 before the first call)
+_MOD = 70       # P-wave modulus
+_LAM = 71       # Lame lambda of elastic points (fast path)
+_MU = 72        # shear modulus of elastic points (fast path)
+_MEM = 73       # 13 rows: previous hourglass generalised forces (12) and bulk pressure (1)
+_F = 86         # 24 rows: nodal force of node I, component i at _F + 3 I + i
+_VOL = 110      # end-of-step volume
+_DT = 111       # stable time step of the point
+_DINT = 112     # internal work increment
+_POW = 113      # mean hourglass power
+_DBV = 114      # bulk-viscosity work increment
+_CERT = 115     # 1 when the Jacobian bound proves the cell uninverted
+_KFAIL = 116    # 1 when the mid-step volume is not positive
+_ROWS = 117
+#: Length of the scratch array one kernel call needs (float64)
+SCRATCH_SIZE = _ROWS * BATCH
+
+
+# Unsigned indices: numba's negative-index wrap-around on signed ones hides the access pattern from
+# LLVM ("cannot identify array bounds") and the loop stays scalar.
+@numba.njit(cache=True)
+def _get(w, row, c):
+    return w[numba.uint64(row * BATCH + c)]
+
+
+@numba.njit(cache=True)
+def _set(w, row, c, value):
+    w[numba.uint64(row * BATCH + c)] = value
+
+
+@numba.njit(cache=True)
+def _ld3(w, row, c):
+    i = numba.uint64(row * BATCH + c)
+    return (w[i], w[i + numba.uint64(BATCH)], w[i + numba.uint64(2 * BATCH)])
+
+
+@numba.njit(cache=True)
+def _st3(w, row, c, a, b, d):
+    i = numba.uint64(row * BATCH + c)
+    w[i] = a
+    w[i + numba.uint64(BATCH)] = b
+    w[i + numba.uint64(2 * BATCH)] = d
+
+
+@numba.njit(cache=True)
+def _mid_t(a, h, b):
+    """a - h b of 3-tuples (the mid-step geometry A - dt/2 Bv)."""
+    return (a[0] - h * b[0], a[1] - h * b[1], a[2] - h * b[2])
+
+
+@numba.njit(cache=True)
+def _fmax(a, b):
+    return a if a > b else b
+
+
+@numba.njit(cache=True)
+def _gather(points, k0, nb, cells, x, v, stress, wave_modulus, volume0, memory, point_part, kinds, params,
+            density, w):
+    """Scalar gather of batch points[k0:k0+nb] into ``w``; True when every point is linear elastic."""
+    all_elastic = True
+    # node-major: each pass fills six rows contiguously (x and v of one cell vertex for the batch)
+    for node in range(8):
+        nu = numba.uint64(node)
+        rx = numba.uint64((_X + 3 * node) * BATCH)
+        rv = numba.uint64((_V + 3 * node) * BATCH)
+        for cc in range(nb):
+            c = numba.uint64(cc)
+            n = numba.uint64(cells[numba.uint64(points[k0 + cc]), nu])
+            w[rx + c] = x[n, numba.uint64(0)]
+            w[rx + numba.uint64(BATCH) + c] = x[n, numba.uint64(1)]
+            w[rx + numba.uint64(2 * BATCH) + c] = x[n, numba.uint64(2)]
+            w[rv + c] = v[n, numba.uint64(0)]
+            w[rv + numba.uint64(BATCH) + c] = v[n, numba.uint64(1)]
+            w[rv + numba.uint64(2 * BATCH) + c] = v[n, numba.uint64(2)]
+    for c in range(nb):
+        p = numba.uint64(points[k0 + c])
+        for i in range(6):
+            _set(w, _S + i, c, stress[p, numba.uint64(i)])
+        for i in range(13):
+            _set(w, _MEM + i, c, memory[p, numba.uint64(i)])
+        part = point_part[p]
+        w[_RHO * BATCH + c] = density[part]
+        w[_VOL0 * BATCH + c] = volume0[p]
+        w[_MOD * BATCH + c] = wave_modulus[p]
+        w[_KFAIL * BATCH + c] = 0.0
+        if kinds[part] == KIND_ELASTIC:
+            w[_LAM * BATCH + c] = params[part, 0]
+            w[_MU * BATCH + c] = params[part, 1]
+        else:
+            all_elastic = False
+    return all_elastic
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _kinematics(w, nb, dt):
+    """SIMD: mid-step volume and velocity gradient, strain increment, Hughes-Winget rotation of the stress."""
+    hdt = 0.5 * dt
+    c1 = 1.0 / 64.0
+    c2 = 1.0 / 192.0
+    for c in range(nb):
+        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(_ld3(w, _X, c), _ld3(w, _X + 3, c), _ld3(w, _X + 6, c), _ld3(w, _X + 9, c),
+            _ld3(w, _X + 12, c), _ld3(w, _X + 15, c), _ld3(w, _X + 18, c), _ld3(w, _X + 21, c))
+        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(_ld3(w, _V, c), _ld3(w, _V + 3, c), _ld3(w, _V + 6, c), _ld3(w, _V + 9, c),
+            _ld3(w, _V + 12, c), _ld3(w, _V + 15, c), _ld3(w, _V + 18, c), _ld3(w, _V + 21, c))
+        M1 = _mid_t(A1, hdt, B1)
+        M2 = _mid_t(A2, hdt, B2)
+        M3 = _mid_t(A3, hdt, B3)
+        M4 = _mid_t(A4, hdt, B4)
+        M5 = _mid_t(A5, hdt, B5)
+        M6 = _mid_t(A6, hdt, B6)
+        # fecrk.fe.volume_derivatives_t, written out (too large for LLVM to inline here)
+        G1 = _comb_t(c1, cross_t(M2, M3), -c2, cross_t(M5, M6))
+        G2 = _comb_t(c1, cross_t(M3, M1), c2, cross_t(M4, M6))
+        G3 = _comb_t(c1, cross_t(M1, M2), -c2, cross_t(M4, M5))
+        G4 = _comb_t(c2, cross_t(M6, M2), -c2, cross_t(M5, M3))
+        G5 = _comb_t(c2, cross_t(M1, M6), c2, cross_t(M4, M3))
+        G6 = _comb_t(c2, cross_t(M5, M1), c2, cross_t(M2, M4))
+        vol_mid = (((((_dot_t(M1, G1) + _dot_t(M2, G2)) + _dot_t(M3, G3)) + _dot_t(M4, G4)) + _dot_t(M5, G5))
+                   + _dot_t(M6, G6)) / 3.0
+        inv = 1.0 / vol_mid
+        L00 = _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 0, inv)
+        L01 = _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 1, inv)
+        L02 = _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 2, inv)
+        L10 = _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 0, inv)
+        L11 = _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 1, inv)
+        L12 = _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 2, inv)
+        L20 = _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 0, inv)
+        L21 = _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 1, inv)
+        L22 = _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 2, inv)
+        _st3(w, _E, c, L00 * dt, L11 * dt, L22 * dt)
+        _st3(w, _E + 3, c, 0.5 * (L01 + L10) * dt, 0.5 * (L12 + L21) * dt, 0.5 * (L20 + L02) * dt)
+        q = _cayley_t(0.5 * (L21 - L12) * dt, 0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
+        s00, s11, s22 = _ld3(w, _S, c)
+        s01, s12, s20 = _ld3(w, _S + 3, c)
+        r = _t_times_qt_t(_q_times_s_t(q, s00, s11, s22, s01, s12, s20), q)
+        _st3(w, _S, c, r[0], r[1], r[2])
+        _st3(w, _S + 3, c, r[3], r[4], r[5])
+        _st3(w, _SR, c, r[0], r[1], r[2])
+        _st3(w, _SR + 3, c, r[3], r[4], r[5])
+        _set(w, _VMID, c, vol_mid)
+        _set(w, _LEN, c, vol_mid ** (1.0 / 3.0))
+        _set(w, _KFAIL, c, 0.0 if vol_mid > 0.0 else 1.0)
+
+
+@numba.njit(cache=True)
+def _unstrained_rows(w, nb):
+    """Neutral kinematics rows for the first call (dt = 0): no strain, unit mid-step volume and length."""
+    for c in range(nb):
+        for i in range(6):
+            _set(w, _E + i, c, 0.0)
+            _set(w, _SR + i, c, _get(w, _S + i, c))
+        _set(w, _VMID, c, 1.0)
+        _set(w, _LEN, c, 1.0)
+
+
+@numba.njit(cache=True)
+def _elastic_batch(w, nb):
+    """SIMD Hooke increment of :func:`fecrk.materials.elastic.elastic_update` for an all-elastic batch."""
+    for c in range(nb):
+        lam = _get(w, _LAM, c)
+        mu = _get(w, _MU, c)
+        e0, e1, e2 = _ld3(w, _E, c)
+        e3, e4, e5 = _ld3(w, _E + 3, c)
+        tr = e0 + e1 + e2
+        s0, s1, s2 = _ld3(w, _S, c)
+        s3, s4, s5 = _ld3(w, _S + 3, c)
+        _st3(w, _S, c, s0 + (lam * tr + 2.0 * mu * e0), s1 + (lam * tr + 2.0 * mu * e1),
+             s2 + (lam * tr + 2.0 * mu * e2))
+        _st3(w, _S + 3, c, s3 + 2.0 * mu * e3, s4 + 2.0 * mu * e4, s5 + 2.0 * mu * e5)
+        _set(w, _MOD, c, lam + 2.0 * mu)
+
+
+@numba.njit(cache=True)
+def _materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf):
+    """Scalar material calls of a batch through the dispatch (any model); skips failed points."""
+    for c in range(nb):
+        if w[_KFAIL * BATCH + c] != 0.0:
+            continue
+        p = points[k0 + c]
+        part = point_part[p]
+        for i in range(6):
+            sbuf[i] = w[(_S + i) * BATCH + c]
+            dbuf[i] = w[(_E + i) * BATCH + c]
+        modulus = material_update(kinds[part], params[part], sbuf, history[p], dbuf, dt, w[_LEN * BATCH + c])
+        for i in range(6):
+            w[(_S + i) * BATCH + c] = sbuf[i]
+            w[(_E + i) * BATCH + c] = dbuf[i]
+        w[_MOD * BATCH + c] = modulus
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
+    """SIMD: work increments and bulk viscosity, end-of-step geometry, FB hourglass forces, nodal forces,
+    the Jacobian bound and the point's stable time step."""
+    c1 = 1.0 / 64.0
+    c2 = 1.0 / 192.0
+    strained = dt > 0.0
+    # Tuples must not cross branches here (a phi of tuples stops the vectoriser), so the first call
+    # (dt = 0) runs the same arithmetic on neutral rows; this divisor keeps tr_d = 0 / 1 finite then.
+    dt_divisor = dt if strained else 1.0
+    for c in range(nb):
+        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(_ld3(w, _X, c), _ld3(w, _X + 3, c), _ld3(w, _X + 6, c), _ld3(w, _X + 9, c),
+            _ld3(w, _X + 12, c), _ld3(w, _X + 15, c), _ld3(w, _X + 18, c), _ld3(w, _X + 21, c))
+        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(_ld3(w, _V, c), _ld3(w, _V + 3, c), _ld3(w, _V + 6, c), _ld3(w, _V + 9, c),
+            _ld3(w, _V + 12, c), _ld3(w, _V + 15, c), _ld3(w, _V + 18, c), _ld3(w, _V + 21, c))
+        rho = _get(w, _RHO, c)
+        v0 = _get(w, _VOL0, c)
+        modulus = _get(w, _MOD, c)
+        s0, s1, s2 = _ld3(w, _S, c)
+        s3, s4, s5 = _ld3(w, _S + 3, c)
+        # work and bulk viscosity of the step (all zero on the first call, dt = 0: see _unstrained_rows)
+        r0, r1, r2 = _ld3(w, _SR, c)
+        r3, r4, r5 = _ld3(w, _SR + 3, c)
+        e0, e1, e2 = _ld3(w, _E, c)
+        e3, e4, e5 = _ld3(w, _E + 3, c)
+        vol_mid = _get(w, _VMID, c)
+        elem_length = _get(w, _LEN, c)
+        de = 0.5 * ((r0 + s0) * e0 + (r1 + s1) * e1 + (r2 + s2) * e2
+                    + 2.0 * ((r3 + s3) * e3 + (r4 + s4) * e4 + (r5 + s5) * e5))
+        tr_d = (e0 + e1 + e2) / dt_divisor
+        rho_mid = rho * v0 / vol_mid if v0 > 0.0 else rho
+        cq = np.sqrt(modulus / rho)
+        q_comp = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * cq * tr_d)
+        q = q_comp if tr_d < 0.0 else 0.0
+        d_int = de * vol_mid
+        q_old = _get(w, _MEM + 12, c)
+        d_bv = -0.5 * (q_old + q) * tr_d * dt * vol_mid
+        _set(w, _MEM + 12, c, q if strained else q_old)
+        # end-of-step dV/dA (fecrk.fe.volume_derivatives_t, written out)
+        G1 = _comb_t(c1, cross_t(A2, A3), -c2, cross_t(A5, A6))
+        G2 = _comb_t(c1, cross_t(A3, A1), c2, cross_t(A4, A6))
+        G3 = _comb_t(c1, cross_t(A1, A2), -c2, cross_t(A4, A5))
+        G4 = _comb_t(c2, cross_t(A6, A2), -c2, cross_t(A5, A3))
+        G5 = _comb_t(c2, cross_t(A1, A6), c2, cross_t(A4, A3))
+        G6 = _comb_t(c2, cross_t(A5, A1), c2, cross_t(A2, A4))
+        vol = (((((_dot_t(A1, G1) + _dot_t(A2, G2)) + _dot_t(A3, G3)) + _dot_t(A4, G4)) + _dot_t(A5, G5))
+               + _dot_t(A6, G6)) / 3.0
+        # fecrk.fe.jacobian_surely_positive_t, written out
+        r23 = cross_t(A2, A3)
+        bound = (distortion_row_t(r23, A4, A5, A6, A7) + distortion_row_t(cross_t(A3, A1), A4, A5, A6, A7)
+                 + distortion_row_t(cross_t(A1, A2), A4, A5, A6, A7))
+        triple = _dot_t(A1, r23)
+        _set(w, _CERT, c, 1.0 if (triple > 0.0 and bound < triple * triple) else 0.0)
+        c_wave = np.sqrt(modulus / rho)
+        # F_k = M G_k (+ a_h q_k for k >= 4), M = sigma - qI - h sum q_k (x) A_k
+        m00 = s0 - q
+        m11 = s1 - q
+        m22 = s2 - q
+        m01 = s3
+        m10 = m01
+        m12 = s4
+        m21 = m12
+        m02 = s5
+        m20 = m02
+        # hourglass (a_h = 0 switches it off): rates q_k = Bv_k - (grad v) A_k at the end-of-step geometry
+        inv = 1.0 / vol
+        L0 = (_grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 0, inv),
+              _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 1, inv),
+              _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 2, inv))
+        L1 = (_grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 0, inv),
+              _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 1, inv),
+              _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 2, inv))
+        L2 = (_grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 0, inv),
+              _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 1, inv),
+              _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 2, inv))
+        rho_cur = rho * v0 / vol if v0 > 0.0 else rho
+        a_h = 0.25 * hg_coefficient * rho_cur * c_wave * vol ** (2.0 / 3.0)
+        h = a_h / vol
+        q4 = _hourglass_rate(A4, B4, L0, L1, L2)
+        q5 = _hourglass_rate(A5, B5, L0, L1, L2)
+        q6 = _hourglass_rate(A6, B6, L0, L1, L2)
+        q7 = _hourglass_rate(A7, B7, L0, L1, L2)
+        H4 = (a_h * q4[0], a_h * q4[1], a_h * q4[2])
+        H5 = (a_h * q5[0], a_h * q5[1], a_h * q5[2])
+        H6 = (a_h * q6[0], a_h * q6[1], a_h * q6[2])
+        H7 = (a_h * q7[0], a_h * q7[1], a_h * q7[2])
+        power = _trapezoid_rows(w, c, 0, H4, q4, 0.0)
+        power = _trapezoid_rows(w, c, 3, H5, q5, power)
+        power = _trapezoid_rows(w, c, 6, H6, q6, power)
+        power = _trapezoid_rows(w, c, 9, H7, q7, power)
+        dt_hg = rho_cur * vol / (32.0 * a_h) if a_h > 0.0 else np.inf
+        # M -= h q_k (x) A_k (one row at a time: a 9-tuple helper would not be inlined)
+        m00, m01, m02 = _m_row(m00, m01, m02, h, q4[0], A4)
+        m10, m11, m12 = _m_row(m10, m11, m12, h, q4[1], A4)
+        m20, m21, m22 = _m_row(m20, m21, m22, h, q4[2], A4)
+        m00, m01, m02 = _m_row(m00, m01, m02, h, q5[0], A5)
+        m10, m11, m12 = _m_row(m10, m11, m12, h, q5[1], A5)
+        m20, m21, m22 = _m_row(m20, m21, m22, h, q5[2], A5)
+        m00, m01, m02 = _m_row(m00, m01, m02, h, q6[0], A6)
+        m10, m11, m12 = _m_row(m10, m11, m12, h, q6[1], A6)
+        m20, m21, m22 = _m_row(m20, m21, m22, h, q6[2], A6)
+        m00, m01, m02 = _m_row(m00, m01, m02, h, q7[0], A7)
+        m10, m11, m12 = _m_row(m10, m11, m12, h, q7[1], A7)
+        m20, m21, m22 = _m_row(m20, m21, m22, h, q7[2], A7)
+        _nodal_rows(w, c, _dot3(m00, m01, m02, G1), _dot3(m00, m01, m02, G2), _dot3(m00, m01, m02, G3),
+                    H4[0] + _dot3(m00, m01, m02, G4), H5[0] + _dot3(m00, m01, m02, G5),
+                    H6[0] + _dot3(m00, m01, m02, G6), H7[0], 0)
+        _nodal_rows(w, c, _dot3(m10, m11, m12, G1), _dot3(m10, m11, m12, G2), _dot3(m10, m11, m12, G3),
+                    H4[1] + _dot3(m10, m11, m12, G4), H5[1] + _dot3(m10, m11, m12, G5),
+                    H6[1] + _dot3(m10, m11, m12, G6), H7[1], 1)
+        _nodal_rows(w, c, _dot3(m20, m21, m22, G1), _dot3(m20, m21, m22, G2), _dot3(m20, m21, m22, G3),
+                    H4[2] + _dot3(m20, m21, m22, G4), H5[2] + _dot3(m20, m21, m22, G5),
+                    H6[2] + _dot3(m20, m21, m22, G6), H7[2], 2)
+        # stable step: L = V / A_max (fecrk.fe.max_face_area_t, written out)
+        a = _fmax(_face_area2(A2, A6, A3, A5, -1.0), _face_area2(A2, A6, A3, A5, 1.0))
+        a = _fmax(a, _fmax(_face_area2(A3, A4, A1, A6, -1.0), _face_area2(A3, A4, A1, A6, 1.0)))
+        a = _fmax(a, _fmax(_face_area2(A1, A5, A2, A4, -1.0), _face_area2(A1, A5, A2, A4, 1.0)))
+        length = vol / (np.sqrt(a) / 16.0)
+        c_dt = c_wave if modulus >= 0.0 else 0.0
+        qb = bulk_linear * c_dt + bulk_quadratic * length * abs(tr_d) if tr_d < 0.0 else 0.0
+        dt_p = length / (qb + np.sqrt(qb * qb + c_dt * c_dt))
+        _set(w, _DT, c, dt_p if dt_p < dt_hg else dt_hg)
+        _set(w, _VOL, c, vol)
+        _set(w, _DINT, c, d_int)
+        _set(w, _POW, c, power)
+        _set(w, _DBV, c, d_bv)
+
+
+@numba.njit(cache=True)
+def _nodal_rows(w, c, f1, f2, f3, f4, f5, f6, f7, comp):
+    """Component ``comp`` of the eight nodal forces, the inverse transform of (0, F_1..F_7), into rows _F."""
+    b0, b1, b2, b3 = inverse_butterfly_t(0.0 - f3, f2 - f4, f1 - f5, f6 - f7)
+    _set(w, _F + comp, c, b0)
+    _set(w, _F + 3 + comp, c, b1)
+    _set(w, _F + 6 + comp, c, b2)
+    _set(w, _F + 9 + comp, c, b3)
+    t4, t5, t6, t7 = inverse_butterfly_t(0.0 + f3, f2 + f4, f1 + f5, f6 + f7)
+    _set(w, _F + 12 + comp, c, t4)
+    _set(w, _F + 15 + comp, c, t5)
+    _set(w, _F + 18 + comp, c, t6)
+    _set(w, _F + 21 + comp, c, t7)
+
+
+@numba.njit(cache=True)
+def _m_row(m0, m1, m2, h, qi, Ak):
+    """Row i of M -= h q_k (x) A_k."""
+    return (m0 - h * qi * Ak[0], m1 - h * qi * Ak[1], m2 - h * qi * Ak[2])
+
+
+@numba.njit(cache=True)
+def _dot3(a, b, d, G):
+    return a * G[0] + b * G[1] + d * G[2]
+
+
+@numba.njit(cache=True)
+def _trapezoid_rows(w, c, j, Hk, qk, power):
+    """:func:`hourglass_trapezoid_power` for mode rows _MEM + j..j+2 of the batch: returns the running power."""
+    r0 = numba.uint64((_MEM + j) * BATCH + c)
+    r1 = r0 + numba.uint64(BATCH)
+    r2 = r1 + numba.uint64(BATCH)
+    power += 0.5 * (w[r0] + Hk[0]) * qk[0]
+    power += 0.5 * (w[r1] + Hk[1]) * qk[1]
+    power += 0.5 * (w[r2] + Hk[2]) * qk[2]
+    w[r0] = Hk[0]
+    w[r1] = Hk[1]
+    w[r2] = Hk[2]
+    return power
+
+
+@numba.njit(cache=True)
+def _corner_jacobian(x, cells, p):
+    """:func:`fecrk.fe.min_corner_jacobian_t` of cell ``p`` read from the node array."""
+    n0, n1, n2, n3 = cells[p, 0], cells[p, 1], cells[p, 2], cells[p, 3]
+    n4, n5, n6, n7 = cells[p, 4], cells[p, 5], cells[p, 6], cells[p, 7]
+    return min_corner_jacobian_t((x[n0, 0], x[n0, 1], x[n0, 2]), (x[n1, 0], x[n1, 1], x[n1, 2]),
+                                 (x[n2, 0], x[n2, 1], x[n2, 2]), (x[n3, 0], x[n3, 1], x[n3, 2]),
+                                 (x[n4, 0], x[n4, 1], x[n4, 2]), (x[n5, 0], x[n5, 1], x[n5, 2]),
+                                 (x[n6, 0], x[n6, 1], x[n6, 2]), (x[n7, 0], x[n7, 1], x[n7, 2]))
+
+
 @numba.njit(cache=True)
 def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, volume, volume0, memory,
               point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners,
-              fout, scatter):
-    """The FE point loop over ``points[start:stop]``: :func:`fe_point` written as straight-line scalar code.
+              fout, scatter, w):
+    """The FE point loop over ``points[start:stop]`` in SIMD batches of :data:`BATCH` cells.
 
-    Per point the same arithmetic as :func:`fe_point` (operation for operation), but with every small operator a float/tuple helper from :mod:`fecrk.fe` that LLVM
-    inlines: no per-point array views or reference counting apart from the material call.
-    Nodal forces are added into ``fout[cells[p, I]]`` when ``scatter``, else written to ``fout[8 k + I]``
-    for the k-th point of ``points``.
+    Per point: the mid-step velocity gradient, Hughes-Winget rotation, material update, bulk
+    viscosity, then ``f_int = B^T (sigma - q I) V`` at the end-of-step geometry plus FB viscous
+    hourglass forces, the stable time step and the energy increments (the arithmetic of
+    :func:`fecrk.fe.volume_derivatives_t` and friends, operation for operation). ``w`` is scratch
+    of :data:`SCRATCH_SIZE` float64. Nodal forces are added into ``fout[cells[p, I]]`` when
+    ``scatter``, else written to ``fout[8 k + I]`` for the k-th point of ``points``.
 
     Densities are current (rho0 V0 / V; the reference density while ``volume0[p]`` is 0, i.e. before
     the first call). ``memory[p]`` keeps the hourglass generalised forces H_k = a_h q_k (12 values)
     and the bulk-viscosity pressure (1 value) of the previous call, so that their dissipation is
     accounted as ``(f^n + f^{n+1}) / 2 . dx``, the trapezoidal work that central differences conserve.
-    Returns (e_int, e_hourglass, e_bulk, dt_min, dt_point, fail_point, fail_code).
+    Failures are reported for the first failing point in the order of ``points``; points before it
+    are fully updated. Returns (e_int, e_hourglass, e_bulk, dt_min, dt_point, fail_point, fail_code).
     """
-    deps = np.empty(6)
-    hdt = 0.5 * dt
+    sbuf = np.empty(6)
+    dbuf = np.empty(6)
     e_int = 0.0
     e_hg = 0.0
     e_bv = 0.0
     dt_min = np.inf
     dt_point = -1
-    for k in range(start, stop):
-        p = points[k]
-        n0 = cells[p, 0]
-        n1 = cells[p, 1]
-        n2 = cells[p, 2]
-        n3 = cells[p, 3]
-        n4 = cells[p, 4]
-        n5 = cells[p, 5]
-        n6 = cells[p, 6]
-        n7 = cells[p, 7]
-        x0 = (x[n0, 0], x[n0, 1], x[n0, 2])
-        x1 = (x[n1, 0], x[n1, 1], x[n1, 2])
-        x2 = (x[n2, 0], x[n2, 1], x[n2, 2])
-        x3 = (x[n3, 0], x[n3, 1], x[n3, 2])
-        x4 = (x[n4, 0], x[n4, 1], x[n4, 2])
-        x5 = (x[n5, 0], x[n5, 1], x[n5, 2])
-        x6 = (x[n6, 0], x[n6, 1], x[n6, 2])
-        x7 = (x[n7, 0], x[n7, 1], x[n7, 2])
-        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(x0, x1, x2, x3, x4, x5, x6, x7)
-        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(
-            (v[n0, 0], v[n0, 1], v[n0, 2]), (v[n1, 0], v[n1, 1], v[n1, 2]), (v[n2, 0], v[n2, 1], v[n2, 2]),
-            (v[n3, 0], v[n3, 1], v[n3, 2]), (v[n4, 0], v[n4, 1], v[n4, 2]), (v[n5, 0], v[n5, 1], v[n5, 2]),
-            (v[n6, 0], v[n6, 1], v[n6, 2]), (v[n7, 0], v[n7, 1], v[n7, 2]))
-        part = point_part[p]
-        rho = density[part]
-        v0 = volume0[p]
-        d_int = 0.0
-        d_bv = 0.0
-        q = 0.0
-        tr_d = 0.0
+    for k0 in range(start, stop, BATCH):
+        nb = min(BATCH, stop - k0)
+        all_elastic = _gather(points, k0, nb, cells, x, v, stress, wave_modulus, volume0, memory, point_part,
+                              kinds, params, density, w)
         if dt > 0.0:
-            # Mid-step geometry A - dt/2 Bv, its dV/dA and the mid-step velocity gradient
-            G1, G2, G3, G4, G5, G6, vol_mid = volume_derivatives_t(
-                (A1[0] - hdt * B1[0], A1[1] - hdt * B1[1], A1[2] - hdt * B1[2]),
-                (A2[0] - hdt * B2[0], A2[1] - hdt * B2[1], A2[2] - hdt * B2[2]),
-                (A3[0] - hdt * B3[0], A3[1] - hdt * B3[1], A3[2] - hdt * B3[2]),
-                (A4[0] - hdt * B4[0], A4[1] - hdt * B4[1], A4[2] - hdt * B4[2]),
-                (A5[0] - hdt * B5[0], A5[1] - hdt * B5[1], A5[2] - hdt * B5[2]),
-                (A6[0] - hdt * B6[0], A6[1] - hdt * B6[1], A6[2] - hdt * B6[2]))
-            if not vol_mid > 0.0:
-                return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_VOLUME
-            L0, L1, L2 = velocity_gradient_t(B1, B2, B3, B4, B5, B6, G1, G2, G3, G4, G5, G6, vol_mid)
-            # stress_point_update, unrolled
-            e0 = L0[0] * dt
-            e1 = L1[1] * dt
-            e2 = L2[2] * dt
-            e3 = 0.5 * (L0[1] + L1[0]) * dt
-            e4 = 0.5 * (L1[2] + L2[1]) * dt
-            e5 = 0.5 * (L2[0] + L0[2]) * dt
-            s0, s1, s2, s3, s4, s5 = rotate_stress_t(stress[p, 0], stress[p, 1], stress[p, 2], stress[p, 3],
-                                                     stress[p, 4], stress[p, 5], 0.5 * (L2[1] - L1[2]) * dt,
-                                                     0.5 * (L0[2] - L2[0]) * dt, 0.5 * (L1[0] - L0[1]) * dt)
-            stress[p, 0] = s0
-            stress[p, 1] = s1
-            stress[p, 2] = s2
-            stress[p, 3] = s3
-            stress[p, 4] = s4
-            stress[p, 5] = s5
-            deps[0] = e0
-            deps[1] = e1
-            deps[2] = e2
-            deps[3] = e3
-            deps[4] = e4
-            deps[5] = e5
-            elem_length = vol_mid ** (1.0 / 3.0)
-            modulus = material_update(kinds[part], params[part], stress[p], history[p], deps, dt, elem_length)
-            e0 = deps[0]
-            e1 = deps[1]
-            e2 = deps[2]
-            e3 = deps[3]
-            e4 = deps[4]
-            e5 = deps[5]
-            wave_modulus[p] = modulus
-            t0 = stress[p, 0]
-            t1 = stress[p, 1]
-            de = 0.5 * ((s0 + t0) * e0 + (s1 + t1) * e1 + (s2 + stress[p, 2]) * e2
-                        + 2.0 * ((s3 + stress[p, 3]) * e3 + (s4 + stress[p, 4]) * e4 + (s5 + stress[p, 5]) * e5))
-            tr_d = (e0 + e1 + e2) / dt
-            if not (np.isfinite(modulus) and modulus > 0.0 and np.isfinite(t0 + t1)):
-                return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_MATERIAL
-            if tr_d < 0.0:
-                rho_mid = rho * v0 / vol_mid if v0 > 0.0 else rho
-                c = np.sqrt(modulus / rho)
-                q = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * c * tr_d)
-            d_int = de * vol_mid
-            d_bv = -0.5 * (memory[p, 12] + q) * tr_d * dt * vol_mid
-            memory[p, 12] = q
-        G1, G2, G3, G4, G5, G6, vol = volume_derivatives_t(A1, A2, A3, A4, A5, A6)
-        if not vol > 0.0:
-            return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_VOLUME
-        if check_corners and min_corner_jacobian_t(x0, x1, x2, x3, x4, x5, x6, x7) <= 0.0:
-            return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_CORNER
-        volume[p] = vol
-        modulus = wave_modulus[p]
-        c = np.sqrt(modulus / rho)
-        # fe_nodal_forces, unrolled: F_k = M G_k (+ a_h q_k for k >= 4), M = sigma - qI - h sum q_k (x) A_k
-        m00 = stress[p, 0] - q
-        m11 = stress[p, 1] - q
-        m22 = stress[p, 2] - q
-        m01 = stress[p, 3]
-        m10 = m01
-        m12 = stress[p, 4]
-        m21 = m12
-        m02 = stress[p, 5]
-        m20 = m02
-        power = 0.0
-        H4 = (0.0, 0.0, 0.0)
-        H5 = H4
-        H6 = H4
-        H7 = H4
-        dt_hg = np.inf
-        if hg_coefficient > 0.0:
-            L0, L1, L2 = velocity_gradient_t(B1, B2, B3, B4, B5, B6, G1, G2, G3, G4, G5, G6, vol)
-            rho_cur = rho * v0 / vol if v0 > 0.0 else rho
-            a_h = 0.25 * hg_coefficient * rho_cur * c * vol ** (2.0 / 3.0)
-            h = a_h / vol
-            q4 = _hourglass_rate(A4, B4, L0, L1, L2)
-            q5 = _hourglass_rate(A5, B5, L0, L1, L2)
-            q6 = _hourglass_rate(A6, B6, L0, L1, L2)
-            q7 = _hourglass_rate(A7, B7, L0, L1, L2)
-            H4 = (a_h * q4[0], a_h * q4[1], a_h * q4[2])
-            H5 = (a_h * q5[0], a_h * q5[1], a_h * q5[2])
-            H6 = (a_h * q6[0], a_h * q6[1], a_h * q6[2])
-            H7 = (a_h * q7[0], a_h * q7[1], a_h * q7[2])
-            power = hourglass_trapezoid_power(memory, p, H4, H5, H6, H7, q4, q5, q6, q7)
-            # A viscous term limits the step too: dt < rho V / (32 a_h) for one cell's node masses
-            dt_hg = rho_cur * vol / (32.0 * a_h) if a_h > 0.0 else np.inf
-            m00, m01, m02, m10, m11, m12, m20, m21, m22 = _hourglass_m(
-                m00, m01, m02, m10, m11, m12, m20, m21, m22, h, q4, A4)
-            m00, m01, m02, m10, m11, m12, m20, m21, m22 = _hourglass_m(
-                m00, m01, m02, m10, m11, m12, m20, m21, m22, h, q5, A5)
-            m00, m01, m02, m10, m11, m12, m20, m21, m22 = _hourglass_m(
-                m00, m01, m02, m10, m11, m12, m20, m21, m22, h, q6, A6)
-            m00, m01, m02, m10, m11, m12, m20, m21, m22 = _hourglass_m(
-                m00, m01, m02, m10, m11, m12, m20, m21, m22, h, q7, A7)
-        fx = walsh_inverse_s(0.0,
-                             m00 * G1[0] + m01 * G1[1] + m02 * G1[2],
-                             m00 * G2[0] + m01 * G2[1] + m02 * G2[2],
-                             m00 * G3[0] + m01 * G3[1] + m02 * G3[2],
-                             H4[0] + (m00 * G4[0] + m01 * G4[1] + m02 * G4[2]),
-                             H5[0] + (m00 * G5[0] + m01 * G5[1] + m02 * G5[2]),
-                             H6[0] + (m00 * G6[0] + m01 * G6[1] + m02 * G6[2]),
-                             H7[0])
-        fy = walsh_inverse_s(0.0,
-                             m10 * G1[0] + m11 * G1[1] + m12 * G1[2],
-                             m10 * G2[0] + m11 * G2[1] + m12 * G2[2],
-                             m10 * G3[0] + m11 * G3[1] + m12 * G3[2],
-                             H4[1] + (m10 * G4[0] + m11 * G4[1] + m12 * G4[2]),
-                             H5[1] + (m10 * G5[0] + m11 * G5[1] + m12 * G5[2]),
-                             H6[1] + (m10 * G6[0] + m11 * G6[1] + m12 * G6[2]),
-                             H7[1])
-        fz = walsh_inverse_s(0.0,
-                             m20 * G1[0] + m21 * G1[1] + m22 * G1[2],
-                             m20 * G2[0] + m21 * G2[1] + m22 * G2[2],
-                             m20 * G3[0] + m21 * G3[1] + m22 * G3[2],
-                             H4[2] + (m20 * G4[0] + m21 * G4[1] + m22 * G4[2]),
-                             H5[2] + (m20 * G5[0] + m21 * G5[1] + m22 * G5[2]),
-                             H6[2] + (m20 * G6[0] + m21 * G6[1] + m22 * G6[2]),
-                             H7[2])
-        if scatter:
-            _add_row(fout, n0, fx[0], fy[0], fz[0])
-            _add_row(fout, n1, fx[1], fy[1], fz[1])
-            _add_row(fout, n2, fx[2], fy[2], fz[2])
-            _add_row(fout, n3, fx[3], fy[3], fz[3])
-            _add_row(fout, n4, fx[4], fy[4], fz[4])
-            _add_row(fout, n5, fx[5], fy[5], fz[5])
-            _add_row(fout, n6, fx[6], fy[6], fz[6])
-            _add_row(fout, n7, fx[7], fy[7], fz[7])
+            _kinematics(w, nb, dt)
+            if all_elastic:
+                _elastic_batch(w, nb)
+            else:
+                _materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf)
         else:
-            r = 8 * k
-            for node in range(8):
-                fout[r + node, 0] = fx[node]
-                fout[r + node, 1] = fy[node]
-                fout[r + node, 2] = fz[node]
-        # point_time_step
-        length = vol / max_face_area_t(A1, A2, A3, A4, A5, A6)
-        c_dt = c if modulus >= 0.0 else 0.0
-        qb = 0.0
-        if tr_d < 0.0:
-            qb = bulk_linear * c_dt + bulk_quadratic * length * abs(tr_d)
-        dt_p = min(length / (qb + np.sqrt(qb * qb + c_dt * c_dt)), dt_hg)
-        e_int += d_int
-        e_hg += power * dt
-        e_bv += d_bv
-        if dt_p < dt_min:
-            dt_min = dt_p
-            dt_point = p
+            _unstrained_rows(w, nb)
+        _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear)
+        for c in range(nb):
+            k = k0 + c
+            p = points[k]
+            if w[_KFAIL * BATCH + c] != 0.0:
+                return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_VOLUME
+            if dt > 0.0:
+                modulus = w[_MOD * BATCH + c]
+                if not (np.isfinite(modulus) and modulus > 0.0
+                        and np.isfinite(w[_S * BATCH + c] + w[(_S + 1) * BATCH + c])):
+                    return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_MATERIAL
+            if not w[_VOL * BATCH + c] > 0.0:
+                return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_VOLUME
+            if check_corners and w[_CERT * BATCH + c] == 0.0 and _corner_jacobian(x, cells, p) <= 0.0:
+                return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_CORNER
+            pu = numba.uint64(p)
+            for i in range(6):
+                stress[pu, numba.uint64(i)] = _get(w, _S + i, c)
+            for i in range(13):
+                memory[pu, numba.uint64(i)] = _get(w, _MEM + i, c)
+            wave_modulus[pu] = _get(w, _MOD, c)
+            volume[pu] = _get(w, _VOL, c)
+            row = numba.uint64(_F * BATCH + c)
+            step = numba.uint64(BATCH)
+            step2 = numba.uint64(2 * BATCH)
+            step3 = numba.uint64(3 * BATCH)
+            if scatter:
+                for node in range(8):
+                    n = numba.uint64(cells[pu, numba.uint64(node)])
+                    fout[n, numba.uint64(0)] += w[row]
+                    fout[n, numba.uint64(1)] += w[row + step]
+                    fout[n, numba.uint64(2)] += w[row + step2]
+                    row += step3
+            else:
+                r = numba.uint64(8 * k)
+                for node in range(8):
+                    fout[r, numba.uint64(0)] = w[row]
+                    fout[r, numba.uint64(1)] = w[row + step]
+                    fout[r, numba.uint64(2)] = w[row + step2]
+                    row += step3
+                    r += numba.uint64(1)
+            e_int += w[_DINT * BATCH + c]
+            e_hg += w[_POW * BATCH + c] * dt
+            e_bv += w[_DBV * BATCH + c]
+            dt_p = w[_DT * BATCH + c]
+            if dt_p < dt_min:
+                dt_min = dt_p
+                dt_point = p
     return e_int, e_hg, e_bv, dt_min, dt_point, -1, FAIL_NONE
 
 
@@ -332,37 +600,48 @@ def _add_row(f, n, a, b, c):
     f[n, 2] += c
 
 
-@numba.njit(cache=True)
-def rotate_stress_t(s00, s11, s22, s01, s12, s20, w23, w31, w12):
-    """Scalar :func:`rotate_stress`: returns the rotated Voigt stress as a 6-tuple."""
+@numba.njit(cache=True, error_model="numpy")
+def _cayley_t(w23, w31, w12):
+    """Q = (I - A)^-1 (I + A), A = skew(W dt)/2, as a 9-tuple (row major), from the spin increment."""
     ax = 0.5 * w23
     ay = 0.5 * w31
     az = 0.5 * w12
     k = 2.0 / (1.0 + ax * ax + ay * ay + az * az)
-    q00 = 1.0 + k * (-(ay * ay + az * az))
-    q11 = 1.0 + k * (-(ax * ax + az * az))
-    q22 = 1.0 + k * (-(ax * ax + ay * ay))
-    q01 = k * (-az + ax * ay)
-    q10 = k * (az + ax * ay)
-    q02 = k * (ay + ax * az)
-    q20 = k * (-ay + ax * az)
-    q12 = k * (-ax + ay * az)
-    q21 = k * (ax + ay * az)
-    t00 = q00 * s00 + q01 * s01 + q02 * s20
-    t01 = q00 * s01 + q01 * s11 + q02 * s12
-    t02 = q00 * s20 + q01 * s12 + q02 * s22
-    t10 = q10 * s00 + q11 * s01 + q12 * s20
-    t11 = q10 * s01 + q11 * s11 + q12 * s12
-    t12 = q10 * s20 + q11 * s12 + q12 * s22
-    t20 = q20 * s00 + q21 * s01 + q22 * s20
-    t21 = q20 * s01 + q21 * s11 + q22 * s12
-    t22 = q20 * s20 + q21 * s12 + q22 * s22
-    return (t00 * q00 + t01 * q01 + t02 * q02,
-            t10 * q10 + t11 * q11 + t12 * q12,
-            t20 * q20 + t21 * q21 + t22 * q22,
-            t00 * q10 + t01 * q11 + t02 * q12,
-            t10 * q20 + t11 * q21 + t12 * q22,
-            t20 * q00 + t21 * q01 + t22 * q02)
+    return (1.0 + k * (-(ay * ay + az * az)), k * (-az + ax * ay), k * (ay + ax * az),
+            k * (az + ax * ay), 1.0 + k * (-(ax * ax + az * az)), k * (-ax + ay * az),
+            k * (-ay + ax * az), k * (ax + ay * az), 1.0 + k * (-(ax * ax + ay * ay)))
+
+
+@numba.njit(cache=True)
+def _q_times_s_t(q, s00, s11, s22, s01, s12, s20):
+    """T = Q S for a symmetric S given in Voigt order (9-tuple, row major)."""
+    return (q[0] * s00 + q[1] * s01 + q[2] * s20, q[0] * s01 + q[1] * s11 + q[2] * s12,
+            q[0] * s20 + q[1] * s12 + q[2] * s22,
+            q[3] * s00 + q[4] * s01 + q[5] * s20, q[3] * s01 + q[4] * s11 + q[5] * s12,
+            q[3] * s20 + q[4] * s12 + q[5] * s22,
+            q[6] * s00 + q[7] * s01 + q[8] * s20, q[6] * s01 + q[7] * s11 + q[8] * s12,
+            q[6] * s20 + q[7] * s12 + q[8] * s22)
+
+
+@numba.njit(cache=True)
+def _t_times_qt_t(t, q):
+    """The Voigt components of T Q^T (symmetric when T = Q S)."""
+    return (t[0] * q[0] + t[1] * q[1] + t[2] * q[2],
+            t[3] * q[3] + t[4] * q[4] + t[5] * q[5],
+            t[6] * q[6] + t[7] * q[7] + t[8] * q[8],
+            t[0] * q[3] + t[1] * q[4] + t[2] * q[5],
+            t[3] * q[6] + t[4] * q[7] + t[5] * q[8],
+            t[6] * q[0] + t[7] * q[1] + t[8] * q[2])
+
+
+@numba.njit(cache=True)
+def rotate_stress_t(s00, s11, s22, s01, s12, s20, w23, w31, w12):
+    """Scalar :func:`rotate_stress`: returns the rotated Voigt stress as a 6-tuple.
+
+    Written as three small helpers so that LLVM inlines them into the SIMD batch loops.
+    """
+    q = _cayley_t(w23, w31, w12)
+    return _t_times_qt_t(_q_times_s_t(q, s00, s11, s22, s01, s12, s20), q)
 
 
 @numba.njit(cache=True)
@@ -384,7 +663,8 @@ def fe_forces_blocks(points, geometry, state, materials, controls, blocks):
     dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners = controls
     return _fe_range(points, 0, points.shape[0], cells, x, v, stress, history, wave_modulus, volume, volume0,
                      memory, point_part, kinds, params, density, float(dt), float(hg_coefficient),
-                     float(bulk_quadratic), float(bulk_linear), bool(check_corners), blocks.reshape(-1, 3), False)
+                     float(bulk_quadratic), float(bulk_linear), bool(check_corners), blocks.reshape(-1, 3), False,
+                     np.empty(SCRATCH_SIZE))
 
 
 @numba.njit(cache=True)
@@ -400,7 +680,8 @@ def fe_forces_serial(points, geometry, state, materials, controls, force):
     dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners = controls
     return _fe_range(points, 0, points.shape[0], cells, x, v, stress, history, wave_modulus, volume, volume0,
                      memory, point_part, kinds, params, density, float(dt), float(hg_coefficient),
-                     float(bulk_quadratic), float(bulk_linear), bool(check_corners), force, True)
+                     float(bulk_quadratic), float(bulk_linear), bool(check_corners), force, True,
+                     np.empty(SCRATCH_SIZE))
 
 
 @numba.njit(cache=True, parallel=True)
@@ -429,12 +710,13 @@ def fe_forces_parallel(points, geometry, state, materials, controls, force, bloc
     dt_point = np.full(num_chunks, -1)
     fail_point = np.full(num_chunks, -1)
     fail_code = np.zeros(num_chunks, dtype=np.int64)
+    scratch = np.empty((num_chunks, SCRATCH_SIZE))
     for chunk in numba.prange(num_chunks):
         start = chunk * n_pts // num_chunks
         stop = (chunk + 1) * n_pts // num_chunks
         out = _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, volume, volume0, memory,
                         point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic, bulk_linear,
-                        check_corners, flat, False)
+                        check_corners, flat, False, scratch[chunk])
         e_int[chunk] = out[0]
         e_hg[chunk] = out[1]
         e_bv[chunk] = out[2]
@@ -479,9 +761,10 @@ def node_point_csr(cells: np.ndarray, points: np.ndarray, num_nodes: int):
 @numba.njit(cache=True)
 def fe_forces_flat(points, cells, x, v, stress, history, wave_modulus, volume, volume0, memory, point_part,
                    kinds, params, density, dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners,
-                   force):
-    """:func:`fe_forces_serial` with flat arguments: numba types plain arrays on a fast C path,
-    tuples of arrays through slow Python code (about 0.1 ms a call), which dominates small meshes."""
+                   force, scratch):
+    """:func:`fe_forces_serial` with flat arguments and caller-owned ``scratch`` (:data:`SCRATCH_SIZE`
+    float64), so a time step allocates nothing: numba types plain arrays on a fast C path, tuples of
+    arrays through slow Python code (about 0.1 ms a call), which dominates small meshes."""
     return _fe_range(points, 0, points.shape[0], cells, x, v, stress, history, wave_modulus, volume, volume0,
                      memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic, bulk_linear,
-                     check_corners, force, True)
+                     check_corners, force, True, scratch)

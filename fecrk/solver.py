@@ -242,6 +242,7 @@ class ExplicitSolver:
         self.dt_prev = 0.0
         self.energy = dict(internal=0.0, hourglass=0.0, bulk_viscosity=0.0, external_work=0.0, kinetic=0.0)
         self._parallel_csr = None
+        self._fe_scratch = np.empty(forces.SCRATCH_SIZE)   # SIMD batch scratch of the FE kernel
         self._set_initial_conditions()
         self._install_method()
 
@@ -294,7 +295,7 @@ class ExplicitSolver:
             o = self.options
             out = forces.fe_forces_flat(self.fe_points, self.mesh.cells, self.x, self.v, *state, *mats, float(dt),
                                         float(o.hourglass), float(o.bulk_quadratic), float(o.bulk_linear),
-                                        bool(o.check_corners), self.force)
+                                        bool(o.check_corners), self.force, self._fe_scratch)
         if self.rk is not None and out[6] == forces.FAIL_NONE:
             out = self.rk.add_forces(self, out, geometry, state, mats, ctrl)
         return out

@@ -293,3 +293,55 @@ def test_failures_reported_in_point_order():
     assert out[6] in (forces.FAIL_VOLUME, forces.FAIL_CORNER)
     bad = [p for p in range(cells.shape[0]) if fe.min_corner_jacobian(x[cells[p]]) <= 0]
     assert out[5] == bad[0]
+
+
+def _walsh(xe):
+    """A_k = sum_I Lambda_k(I) x_I of an (8, 3) cell (FB order)."""
+    xi, eta, zeta = CORNERS.T
+    lam = np.array([np.ones(8), xi, eta, zeta, eta * zeta, zeta * xi, xi * eta, xi * eta * zeta])
+    return [tuple(a) for a in lam @ xe]
+
+
+def _min_jacobian_sampled(xe, n=9):
+    """Smallest det(dx/dxi) over an n^3 grid of the reference cube (corners included)."""
+    xi, eta, zeta = CORNERS.T
+    s = np.linspace(-1, 1, n)
+    jmin = np.inf
+    for a in s:
+        for b in s:
+            for c in s:
+                dN = np.stack([xi * (1 + eta * b) * (1 + zeta * c), eta * (1 + xi * a) * (1 + zeta * c),
+                               zeta * (1 + xi * a) * (1 + eta * b)]) / 8.0
+                jmin = min(jmin, np.linalg.det(dN @ xe))
+    return jmin
+
+
+def test_jacobian_bound_never_certifies_an_inverted_cell():
+    """The cheap Walsh-space test skips the corner loop only when it proves J > 0 in the whole cell."""
+    rng = np.random.default_rng(7)
+    certified = {}
+    inverted = 0
+    for distortion in (0.05, 0.2, 0.4, 0.6, 0.9):
+        certified[distortion] = 0
+        for _ in range(150):
+            xe = random_cell(rng, distortion)
+            if rng.uniform() < 0.3:
+                xe = xe[[4, 5, 6, 7, 0, 1, 2, 3]]          # mirrored: a negative-volume cell
+            surely = fe.jacobian_surely_positive_t(*_walsh(xe)[1:])
+            corner = fe.min_corner_jacobian(xe)
+            if surely:
+                certified[distortion] += 1
+                assert corner > 0.0 and _min_jacobian_sampled(xe, 5) > 0.0
+            inverted += corner <= 0.0
+    # sharp enough to take the fast path on every non-mirrored near-regular cell (corner noise up to
+    # 20% of the cell size, stretched 4:1 and rotated), and the sample did contain inverted cells
+    print("certified per distortion:", certified, "inverted:", inverted)
+    assert certified[0.05] > 90 and certified[0.2] > 90 and inverted > 200
+
+
+@pytest.mark.parametrize("taper", [0.0, 0.2, 0.4])
+def test_jacobian_bound_certifies_regular_and_tapered_cells(taper):
+    xe = 0.5 * CORNERS + 0.5
+    xe[:, 0] *= 1.0 - taper * (xe[:, 1] > 0.5)     # top (y = 1) edge shorter by `taper`
+    assert fe.jacobian_surely_positive_t(*_walsh(xe)[1:])
+    assert not fe.jacobian_surely_positive_t(*_walsh(xe[[4, 5, 6, 7, 0, 1, 2, 3]])[1:])
