@@ -10,7 +10,7 @@ import time
 import numba
 import numpy as np
 
-FLOPS_PER_CELL = 1690     # counted from fecrk.forces._fe_range (full step, hourglass and corner check on)
+FLOPS_PER_CELL = 1690     # counted from the scalar FE point (full step, hourglass on; corner loop skipped)
 POW_SQRT_DIV_PER_CELL = (2, 3, 4)
 
 
@@ -46,15 +46,32 @@ def _scalar_flops(n, a, b):
     return x0 + x1 + x2 + x3 + x4 + x5 + x6 + x7
 
 
+@numba.njit(cache=True)
+def _axpb(a, s, t):
+    for i in range(a.shape[0]):          # its own function: LLVM vectorises it there, not inside a nest
+        a[i] = a[i] * s + t
+
+
+@numba.njit(cache=True)
+def _simd_sweep(a, s, t, reps):
+    for _ in range(reps):
+        _axpb(a, s, t)
+
+
 def probes(repeat=3, size=20_000_000):
-    """Streaming bandwidth (GB/s, triad a = b + s c, 24 B per entry) and scalar flop rate (Gflop/s)."""
+    """Streaming bandwidth (GB/s, triad a = b + s c, 24 B per entry), scalar flop rate and the flop
+    rate of a vectorised multiply-add sweep over an L1-resident array (Gflop/s)."""
     a = np.zeros(size)
     b = np.ones(size)
     c = np.ones(size)
     t = _best(lambda: _triad(a, b, c, 0.5), repeat, 1)
     n = 20_000_000
     tf = _best(lambda: _scalar_flops(n, 0.999999, 1e-7), repeat, 1)
-    return {"stream_triad_GB_per_s": 24 * size / t / 1e9, "scalar_Gflop_per_s": 16 * n / tf / 1e9}
+    lanes = np.full(512, 1.0)
+    reps = 200_000
+    tv = _best(lambda: _simd_sweep(lanes, 0.999999, 1e-7, reps), repeat, 1)
+    return {"stream_triad_GB_per_s": 24 * size / t / 1e9, "scalar_Gflop_per_s": 16 * n / tf / 1e9,
+            "simd_Gflop_per_s": 2 * 512 * reps / tv / 1e9}
 
 
 def _bytes_per_cell(md, solver):
@@ -95,19 +112,40 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
         m.initial_velocity = lambda X: 1e-3 * np.sin(7 * X)
         return m
 
+    def run(n_steps, nt):
+        s = ExplicitSolver(model(), SolverOptions(t_end=1.0, max_steps=n_steps, progress_interval=None,
+                                                  threads=nt))
+        t = time.perf_counter()
+        s.run()
+        return time.perf_counter() - t
+
+    # DOLFINx: linear-elastic internal force at quadrature degree 1 on the same mesh
+    form, _ = dx.elastic_internal_force_form(md.msh, 1.0, 1.0, lambda X: np.vstack(
+        [1e-3 * np.sin(7 * X[0]), 0 * X[1], 0 * X[2]]))
+    vec = dx.create_form_vector(form)
+    arr = np.zeros(md.V.dofmap.index_map.size_local * 3 + md.V.dofmap.index_map.num_ghosts * 3)
+
+    # Rounds alternate fecrk and DOLFINx, so that both see the same machine (it is shared and noisy).
+    # fecrk's step = difference of a long and a short run (removes run() set-up and the first force call).
+    n1, n2 = 5, 45
     for nt in threads:
-        def run(n_steps):
-            s = ExplicitSolver(model(), SolverOptions(t_end=1.0, max_steps=n_steps, progress_interval=None,
-                                                      threads=nt))
-            t = time.perf_counter()
-            s.run()
-            return time.perf_counter() - t
-        run(2)                                           # compile / warm
-        # per step = difference of a long and a short run (removes run() set-up and first force call)
-        n1, n2 = 5, 45
-        best = min((run(n2) - run(n1)) / (n2 - n1) for _ in range(max(1, repeat)))
+        run(2, nt)                                       # compile / warm
+    step = {nt: [] for nt in threads}
+    assembly = []
+    for _ in range(max(1, repeat)):
+        for nt in threads:
+            step[nt].append((run(n2, nt) - run(n1, nt)) / (n2 - n1) / n_cells * 1e9)
+        # the faster of DOLFINx's two entry points (conservative for fecrk)
+        assembly.append(min(_best(lambda: dx.assemble_vector_into(vec, form), 3),
+                            _best(lambda: dx.assemble_vector_into(arr, form), 3)) / n_cells * 1e9)
+    for nt in threads:
         key = "fecrk_ns_per_element_cycle" if nt == 1 else f"{'two' if nt == 2 else nt}_thread_ns_per_element_cycle"
-        out[key] = best / n_cells * 1e9
+        out[key] = min(step[nt])
+    out["dolfinx_ns_per_element"] = min(assembly)
+    out["ratio"] = out["fecrk_ns_per_element_cycle"] / out["dolfinx_ns_per_element"]
+    out["ratio_median_of_rounds"] = float(np.median(np.array(step[threads[0]]) / np.array(assembly)))
+    out["two_thread_ratio"] = out.get("two_thread_ns_per_element_cycle", np.nan) / out["dolfinx_ns_per_element"]
+    out["rounds"] = len(assembly)
     numba.set_num_threads(1)
 
     # Components, one thread
@@ -135,18 +173,6 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
     out["node_update_ns_per_element"] = _best(nodes, repeat) / n_cells * 1e9
     s.x[:], s.v[:] = x0, v0
 
-    # DOLFINx: linear-elastic internal force at quadrature degree 1 on the same mesh
-    form, _ = dx.elastic_internal_force_form(md.msh, 1.0, 1.0, lambda X: np.vstack(
-        [1e-3 * np.sin(7 * X[0]), 0 * X[1], 0 * X[2]]))
-    vec = dx.create_form_vector(form)
-    out["dolfinx_ns_per_element"] = _best(lambda: dx.assemble_vector_into(vec, form), repeat) / n_cells * 1e9
-    arr = np.zeros(md.V.dofmap.index_map.size_local * 3 + md.V.dofmap.index_map.num_ghosts * 3)
-    out["dolfinx_array_ns_per_element"] = _best(lambda: dx.assemble_vector_into(arr, form), repeat) / n_cells * 1e9
-    # The faster of DOLFINx's two entry points is the reference (conservative for fecrk on a noisy machine)
-    out["dolfinx_ns_per_element"] = min(out["dolfinx_ns_per_element"], out["dolfinx_array_ns_per_element"])
-    out["ratio"] = out["fecrk_ns_per_element_cycle"] / out["dolfinx_ns_per_element"]
-    out["two_thread_ratio"] = out.get("two_thread_ns_per_element_cycle", np.nan) / out["dolfinx_ns_per_element"]
-
     # What limits the kernel
     pr = probes()
     out.update(pr)
@@ -154,9 +180,13 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
     out["flops_per_cell"] = FLOPS_PER_CELL
     t_mem = out["bytes_per_cell"] / pr["stream_triad_GB_per_s"]          # ns
     t_flop = FLOPS_PER_CELL / pr["scalar_Gflop_per_s"]                    # ns
+    t_simd = FLOPS_PER_CELL / pr["simd_Gflop_per_s"]                       # ns
     out["memory_bound_ns_per_element"] = t_mem
     out["scalar_compute_bound_ns_per_element"] = t_flop
-    out["limit"] = ("compute (scalar floating point)" if t_flop > t_mem else "memory bandwidth")
+    out["simd_compute_bound_ns_per_element"] = t_simd
+    # The arithmetic runs in SIMD batches; gathers, the scatter and the material dispatch stay scalar
+    out["limit"] = ("compute (SIMD arithmetic plus scalar gather/scatter)" if t_simd > t_mem
+                    else "memory bandwidth")
     return out
 
 

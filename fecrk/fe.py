@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from llvmlite import ir as llvm_ir
+from numba import types
+from numba.extending import intrinsic
 
 #: Node permutations of FB (1981) Table I: row I lists the nodes that play the roles of 1..8 for node I
 FB_PERM = np.array([
@@ -315,3 +318,53 @@ def min_corner_jacobian_t(x0, x1, x2, x3, x4, x5, x6, x7):
     j = min(j, min(_corner_det(x4, x7, x5, x0), _corner_det(x5, x4, x6, x1)))
     j = min(j, min(_corner_det(x6, x5, x7, x2), _corner_det(x7, x6, x4, x3)))
     return j
+
+
+# ---- Cube root for SIMD loops ------------------------------------------------------------------------
+
+
+@intrinsic
+def _float_bits(typingctx, x):
+    """The IEEE-754 bits of a float64 as an int64 (an LLVM bitcast, no conversion)."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], llvm_ir.IntType(64))
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _bits_float(typingctx, i):
+    """The float64 whose IEEE-754 bits are the int64 ``i``."""
+    if i != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], llvm_ir.DoubleType())
+    return types.float64(types.int64), codegen
+
+
+#: bias - bits(x) / 3 is within 3.5% of bits(x^(-1/3)) (exponent / -3, tuned for the mantissa)
+_RCBRT_BIAS = float(0x553EF0FF289DD796)
+_THIRD = 1.0 / 3.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def cbrt_s(x):
+    """Cube root of ``x`` in (1e-300, 1e300), within 2 ulp, in branch-free arithmetic LLVM vectorises.
+
+    Inside a SIMD loop ``x ** (1/3)`` is four scalar libm calls (about 10 ns per point). Here: a guess
+    of x^(-1/3) from the float's bits, three division-free Newton steps r += r (1 - x r^3) / 3, then
+    y = x r^2 and one Halley step y -= y (y^3 - x) / (2 y^3 + x) to round it (one division in all).
+    ``pow(x, 1/3)`` itself is within 2 ulp of the cube root for cell volumes and 100 ulp at the
+    extremes, as 1/3 is rounded. Non-positive ``x`` gives a meaningless value, not an exception:
+    callers flag those cells.
+    """
+    r = _bits_float(numba.int64(_RCBRT_BIAS - numba.float64(_float_bits(x)) * _THIRD))
+    r = r + r * ((1.0 - x * (r * r * r)) * _THIRD)
+    r = r + r * ((1.0 - x * (r * r * r)) * _THIRD)
+    r = r + r * ((1.0 - x * (r * r * r)) * _THIRD)
+    y = x * r * r
+    y3 = y * y * y
+    return y - y * ((y3 - x) / (2.0 * y3 + x))

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fecrk.fe import (_comb_t, _dot_t, _face_area2, _grad_row, cross_t, distortion_row_t, inverse_butterfly_t,
+from fecrk.fe import (_comb_t, _dot_t, _face_area2, _grad_row, cbrt_s, cross_t, distortion_row_t, inverse_butterfly_t,
                       min_corner_jacobian_t, walsh_forward_t)
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.dispatch import material_update
@@ -242,7 +242,7 @@ def _kinematics(w, nb, dt):
         _st3(w, _SR, c, r[0], r[1], r[2])
         _st3(w, _SR + 3, c, r[3], r[4], r[5])
         _set(w, _VMID, c, vol_mid)
-        _set(w, _LEN, c, vol_mid ** (1.0 / 3.0))
+        _set(w, _LEN, c, cbrt_s(vol_mid))
         _set(w, _KFAIL, c, 0.0 if vol_mid > 0.0 else 1.0)
 
 
@@ -368,7 +368,8 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
               _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 1, inv),
               _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 2, inv))
         rho_cur = rho * v0 / vol if v0 > 0.0 else rho
-        a_h = 0.25 * hg_coefficient * rho_cur * c_wave * vol ** (2.0 / 3.0)
+        vol_length = cbrt_s(vol)
+        a_h = 0.25 * hg_coefficient * rho_cur * c_wave * (vol_length * vol_length)
         h = a_h / vol
         q4 = _hourglass_rate(A4, B4, L0, L1, L2)
         q5 = _hourglass_rate(A5, B5, L0, L1, L2)

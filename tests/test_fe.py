@@ -285,10 +285,12 @@ def test_serial_parallel_agree():
             assert abs(a - b) <= 1e-13 * max(abs(b), 1e-300)
 
 
-def test_failures_reported_in_point_order():
-    X, cells = box(3, 0.01)
+@pytest.mark.parametrize("n, bad_cell", [(3, 13), (5, 100)])
+def test_failures_reported_in_point_order(n, bad_cell):
+    """The first failing point in point order is reported, also in a later SIMD batch (125 cells: 64 + 61)."""
+    X, cells = box(n, 0.01)
     x = X.copy()
-    x[cells[13, 6]] = x[cells[13, 0]] - 0.002     # invert cell 13 (and its neighbours through node 6)
+    x[cells[bad_cell, 6]] = x[cells[bad_cell, 0]] - 0.002     # invert the cell (and neighbours through node 6)
     _, _, out, _, _ = run(x, np.zeros_like(x), cells, np.zeros((cells.shape[0], 6)), 1e-7, 0.1)
     assert out[6] in (forces.FAIL_VOLUME, forces.FAIL_CORNER)
     bad = [p for p in range(cells.shape[0]) if fe.min_corner_jacobian(x[cells[p]]) <= 0]
@@ -345,3 +347,46 @@ def test_jacobian_bound_certifies_regular_and_tapered_cells(taper):
     xe[:, 0] *= 1.0 - taper * (xe[:, 1] > 0.5)     # top (y = 1) edge shorter by `taper`
     assert fe.jacobian_surely_positive_t(*_walsh(xe)[1:])
     assert not fe.jacobian_surely_positive_t(*_walsh(xe[[4, 5, 6, 7, 0, 1, 2, 3]])[1:])
+
+
+def test_cube_root_within_two_ulp():
+    """fecrk.fe.cbrt_s (the vectorisable cube root of the SIMD kernels) against numpy's cbrt."""
+    rng = np.random.default_rng(11)
+    x = np.concatenate([10.0 ** rng.uniform(-300, 300, 20000), 10.0 ** rng.uniform(-15, 0, 20000),
+                        [1.0, 8.0, 27.0, 0.001, 1e-300, 1e300]])
+    y = np.array([fe.cbrt_s(v) for v in x])
+    ref = np.cbrt(x)
+    assert np.max(np.abs(y - ref) / np.spacing(ref)) <= 2.0
+    assert fe.cbrt_s(8.0) == 2.0 and fe.cbrt_s(27.0) == 3.0
+
+
+def test_elastic_fast_path_equals_material_dispatch():
+    """An all-elastic SIMD batch takes the vectorised Hooke path; with one KCC point in the batch every
+    point goes through the scalar material dispatch. The elastic points must not see the difference."""
+    from fecrk.materials.kcc import KCCConcrete
+    rng = np.random.default_rng(5)
+    X, cells = box(5, 0.01)
+    x = X + 0.0008 * rng.standard_normal(X.shape)
+    v = rng.standard_normal(X.shape)
+    nc = cells.shape[0]
+    kcc = KCCConcrete.from_fc(40e6)
+    hist0 = kcc.initial_history()
+    params = np.zeros((2, max(2, kcc.params.size)))
+    params[0, :2] = (LAM, MU)
+    params[1, :kcc.params.size] = kcc.params
+    results = []
+    for part_of_10 in (0, 1):
+        part = np.zeros(nc, dtype=np.int64)
+        part[10] = part_of_10
+        st = (1e5 * np.ones((nc, 6)), np.tile(hist0, (nc, 1)), np.full(nc, LAM + 2 * MU), np.zeros(nc),
+              np.zeros(nc), np.zeros((nc, 13)))
+        mats = (part, np.array([0, 1], dtype=np.int64), params, np.array([RHO, RHO]))
+        f = np.zeros_like(x)
+        out = forces.fe_forces_serial(np.arange(nc, dtype=np.int64), (cells, x, v), st, mats,
+                                      (1e-7, 0.1, 1.5, 0.06, True), f)
+        assert out[6] == forces.FAIL_NONE
+        results.append(st)
+    elastic = np.arange(nc) != 10
+    assert np.array_equal(results[0][0][elastic], results[1][0][elastic])     # stress, bit for bit
+    assert np.array_equal(results[0][2][elastic], results[1][2][elastic])     # wave modulus
+    assert not np.array_equal(results[0][0][10], results[1][0][10])          # point 10 did change model
