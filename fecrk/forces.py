@@ -1,9 +1,13 @@
-"""Internal-force assembly: Gauss-point loops (one point per cell) that call the material update.
+"""Internal-force assembly of the FE points: one Gauss point per cell, calling the material update.
 
 Per point and step: mid-step velocity gradient, Hughes-Winget rotation of the stress (objective
 Jaumann rate integrated with an exactly orthogonal rotation), material update, bulk viscosity, then
 ``f_int = B^T (sigma - q I) V`` at the end-of-step geometry plus Flanagan-Belytschko viscous hourglass
-forces, the point's stable time step, and the energy increments.
+forces, the point's stable time step and the energy increments.
+
+The loop runs in SIMD batches of :data:`BATCH` cells (see the comment above it): the arithmetic of
+the operators of :mod:`fecrk.fe`, written out so that LLVM vectorises it across cells, between
+scalar gathers, material calls and scatters. Results equal one point at a time, bit for bit.
 
 Kernels take flat arrays grouped in tuples (DOLFINx custom-assembler style):
 ``geometry = (cells, x, v)``, ``state = (stress, history, wave_modulus, volume, volume0, memory)``,
@@ -202,9 +206,11 @@ def _kinematics(w, nb, dt):
     c1 = 1.0 / 64.0
     c2 = 1.0 / 192.0
     for c in range(nb):
-        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(_ld3(w, _X, c), _ld3(w, _X + 3, c), _ld3(w, _X + 6, c), _ld3(w, _X + 9, c),
+        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(
+            _ld3(w, _X, c), _ld3(w, _X + 3, c), _ld3(w, _X + 6, c), _ld3(w, _X + 9, c),
             _ld3(w, _X + 12, c), _ld3(w, _X + 15, c), _ld3(w, _X + 18, c), _ld3(w, _X + 21, c))
-        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(_ld3(w, _V, c), _ld3(w, _V + 3, c), _ld3(w, _V + 6, c), _ld3(w, _V + 9, c),
+        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(
+            _ld3(w, _V, c), _ld3(w, _V + 3, c), _ld3(w, _V + 6, c), _ld3(w, _V + 9, c),
             _ld3(w, _V + 12, c), _ld3(w, _V + 15, c), _ld3(w, _V + 18, c), _ld3(w, _V + 21, c))
         M1 = _mid_t(A1, hdt, B1)
         M2 = _mid_t(A2, hdt, B2)
@@ -303,9 +309,11 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
     # (dt = 0) runs the same arithmetic on neutral rows; this divisor keeps tr_d = 0 / 1 finite then.
     dt_divisor = dt if strained else 1.0
     for c in range(nb):
-        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(_ld3(w, _X, c), _ld3(w, _X + 3, c), _ld3(w, _X + 6, c), _ld3(w, _X + 9, c),
+        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(
+            _ld3(w, _X, c), _ld3(w, _X + 3, c), _ld3(w, _X + 6, c), _ld3(w, _X + 9, c),
             _ld3(w, _X + 12, c), _ld3(w, _X + 15, c), _ld3(w, _X + 18, c), _ld3(w, _X + 21, c))
-        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(_ld3(w, _V, c), _ld3(w, _V + 3, c), _ld3(w, _V + 6, c), _ld3(w, _V + 9, c),
+        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(
+            _ld3(w, _V, c), _ld3(w, _V + 3, c), _ld3(w, _V + 6, c), _ld3(w, _V + 9, c),
             _ld3(w, _V + 12, c), _ld3(w, _V + 15, c), _ld3(w, _V + 18, c), _ld3(w, _V + 21, c))
         rho = _get(w, _RHO, c)
         v0 = _get(w, _VOL0, c)
@@ -584,21 +592,6 @@ def hourglass_trapezoid_power(memory, p, H4, H5, H6, H7, q4, q5, q6, q7):
             power += 0.5 * (memory[p, 3 * j + i] + Hk[i]) * qk[i]
             memory[p, 3 * j + i] = Hk[i]
     return power
-
-
-@numba.njit(cache=True)
-def _hourglass_m(m00, m01, m02, m10, m11, m12, m20, m21, m22, h, qk, Ak):
-    """M -= h q_k (x) A_k."""
-    return (m00 - h * qk[0] * Ak[0], m01 - h * qk[0] * Ak[1], m02 - h * qk[0] * Ak[2],
-            m10 - h * qk[1] * Ak[0], m11 - h * qk[1] * Ak[1], m12 - h * qk[1] * Ak[2],
-            m20 - h * qk[2] * Ak[0], m21 - h * qk[2] * Ak[1], m22 - h * qk[2] * Ak[2])
-
-
-@numba.njit(cache=True)
-def _add_row(f, n, a, b, c):
-    f[n, 0] += a
-    f[n, 1] += b
-    f[n, 2] += c
 
 
 @numba.njit(cache=True, error_model="numpy")
