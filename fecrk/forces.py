@@ -120,8 +120,9 @@ _DBV = 114      # bulk-viscosity work increment
 _CERT = 115     # 1 when the Jacobian bound proves the cell uninverted
 _KFAIL = 116    # 1 when the mid-step volume is not positive
 _ROWS = 117
+_BUF = _ROWS * BATCH    # then 6 + 6 doubles: stress and strain increment handed to a material update
 #: Length of the scratch array one kernel call needs (float64)
-SCRATCH_SIZE = _ROWS * BATCH
+SCRATCH_SIZE = _BUF + 12
 
 
 # Unsigned indices: numba's negative-index wrap-around on signed ones hides the access pattern from
@@ -501,8 +502,8 @@ def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, v
     Failures are reported for the first failing point in the order of ``points``; points before it
     are fully updated. Returns (e_int, e_hourglass, e_bulk, dt_min, dt_point, fail_point, fail_code).
     """
-    sbuf = np.empty(6)
-    dbuf = np.empty(6)
+    sbuf = w[_BUF:_BUF + 6]           # views: the loop allocates nothing
+    dbuf = w[_BUF + 6:_BUF + 12]
     e_int = 0.0
     e_hg = 0.0
     e_bv = 0.0
@@ -680,11 +681,13 @@ def fe_forces_serial(points, geometry, state, materials, controls, force):
 
 @numba.njit(cache=True, parallel=True)
 def fe_forces_parallel(points, geometry, state, materials, controls, force, blocks, node_offsets,
-                       node_entries, num_chunks):
+                       node_entries, num_chunks, scratch, chunk_out):
     """Threaded FE loop: per-point force blocks, then a race-free gather by node.
 
     ``blocks`` is (num_cells, 8, 3) scratch; ``node_offsets``/``node_entries`` is the node ->
-    (cell * 8 + local node) CSR of the points in ``points``. ``force`` is overwritten.
+    (cell * 8 + local node) CSR of the points in ``points``; ``scratch`` is (num_chunks,
+    :data:`SCRATCH_SIZE`) and ``chunk_out`` (num_chunks, 7), both reused between calls so that a step
+    allocates nothing. ``force`` is overwritten.
     """
     cells, x, v = geometry
     stress, history, wave_modulus, volume, volume0, memory = state
@@ -697,27 +700,19 @@ def fe_forces_parallel(points, geometry, state, materials, controls, force, bloc
     check_corners = bool(check_corners)
     n_pts = points.shape[0]
     flat = blocks.reshape(-1, 3)
-    e_int = np.zeros(num_chunks)
-    e_hg = np.zeros(num_chunks)
-    e_bv = np.zeros(num_chunks)
-    dt_min = np.full(num_chunks, np.inf)
-    dt_point = np.full(num_chunks, -1)
-    fail_point = np.full(num_chunks, -1)
-    fail_code = np.zeros(num_chunks, dtype=np.int64)
-    scratch = np.empty((num_chunks, SCRATCH_SIZE))
     for chunk in numba.prange(num_chunks):
         start = chunk * n_pts // num_chunks
         stop = (chunk + 1) * n_pts // num_chunks
         out = _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, volume, volume0, memory,
                         point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic, bulk_linear,
                         check_corners, flat, False, scratch[chunk])
-        e_int[chunk] = out[0]
-        e_hg[chunk] = out[1]
-        e_bv[chunk] = out[2]
-        dt_min[chunk] = out[3]
-        dt_point[chunk] = out[4]
-        fail_point[chunk] = out[5]
-        fail_code[chunk] = out[6]
+        chunk_out[chunk, 0] = out[0]
+        chunk_out[chunk, 1] = out[1]
+        chunk_out[chunk, 2] = out[2]
+        chunk_out[chunk, 3] = out[3]
+        chunk_out[chunk, 4] = out[4]
+        chunk_out[chunk, 5] = out[5]
+        chunk_out[chunk, 6] = out[6]
     for n in numba.prange(force.shape[0]):
         fx = 0.0
         fy = 0.0
@@ -730,14 +725,20 @@ def fe_forces_parallel(points, geometry, state, materials, controls, force, bloc
         force[n, 0] = fx
         force[n, 1] = fy
         force[n, 2] = fz
+    e_int = 0.0
+    e_hg = 0.0
+    e_bv = 0.0
     best = 0
     for chunk in range(num_chunks):
-        if fail_code[chunk] != FAIL_NONE:
-            return e_int.sum(), e_hg.sum(), e_bv.sum(), dt_min[chunk], dt_point[chunk], \
-                fail_point[chunk], fail_code[chunk]
-        if dt_min[chunk] < dt_min[best]:
+        e_int += chunk_out[chunk, 0]
+        e_hg += chunk_out[chunk, 1]
+        e_bv += chunk_out[chunk, 2]
+        if chunk_out[chunk, 6] != FAIL_NONE:
+            return e_int, e_hg, e_bv, chunk_out[chunk, 3], int(chunk_out[chunk, 4]), int(chunk_out[chunk, 5]), \
+                int(chunk_out[chunk, 6])
+        if chunk_out[chunk, 3] < chunk_out[best, 3]:
             best = chunk
-    return e_int.sum(), e_hg.sum(), e_bv.sum(), dt_min[best], dt_point[best], -1, FAIL_NONE
+    return e_int, e_hg, e_bv, chunk_out[best, 3], int(chunk_out[best, 4]), -1, FAIL_NONE
 
 
 def node_point_csr(cells: np.ndarray, points: np.ndarray, num_nodes: int):

@@ -288,9 +288,12 @@ class ExplicitSolver:
                 numba.set_num_threads(self.options.threads)
                 self._parallel_csr = forces.node_point_csr(self.mesh.cells, self.fe_points, self.mesh.num_nodes)
                 self._blocks = np.zeros((self.mesh.num_cells, 8, 3))
+                chunks = 4 * self.options.threads
+                self._chunk_scratch = (np.empty((chunks, forces.SCRATCH_SIZE)), np.empty((chunks, 7)))
             off, ent = self._parallel_csr
+            scratch, chunk_out = self._chunk_scratch
             out = forces.fe_forces_parallel(self.fe_points, geometry, state, mats, ctrl, self.force,
-                                            self._blocks, off, ent, 4 * self.options.threads)
+                                            self._blocks, off, ent, scratch.shape[0], scratch, chunk_out)
         else:
             o = self.options
             out = forces.fe_forces_flat(self.fe_points, self.mesh.cells, self.x, self.v, *state, *mats, float(dt),

@@ -41,7 +41,8 @@ def run(x, v, cells, stress, dt, hg, lam=LAM, mu=MU, check_corners=True, paralle
     f = np.zeros_like(x)
     if parallel:
         off, ent = forces.node_point_csr(cells, pts, x.shape[0])
-        out = forces.fe_forces_parallel(pts, (cells, x, v), st, mats, ctrl, f, np.zeros((n_pts, 8, 3)), off, ent, 3)
+        out = forces.fe_forces_parallel(pts, (cells, x, v), st, mats, ctrl, f, np.zeros((n_pts, 8, 3)), off, ent, 3,
+                                        np.empty((3, forces.SCRATCH_SIZE)), np.empty((3, 7)))
     else:
         out = forces.fe_forces_serial(pts, (cells, x, v), st, mats, ctrl, f)
     return f, st[0], out, st[2], st[3]
