@@ -167,20 +167,19 @@ def _gather(points, k0, nb, cells, x, v, stress, wave_modulus, volume0, memory, 
             density, w):
     """Scalar gather of batch points[k0:k0+nb] into ``w``; True when every point is linear elastic."""
     all_elastic = True
-    # node-major: each pass fills six rows contiguously (x and v of one cell vertex for the batch)
-    for node in range(8):
-        nu = numba.uint64(node)
-        rx = numba.uint64((_X + 3 * node) * BATCH)
-        rv = numba.uint64((_V + 3 * node) * BATCH)
-        for cc in range(nb):
-            c = numba.uint64(cc)
-            n = numba.uint64(cells[numba.uint64(points[k0 + cc]), nu])
-            w[rx + c] = x[n, numba.uint64(0)]
-            w[rx + numba.uint64(BATCH) + c] = x[n, numba.uint64(1)]
-            w[rx + numba.uint64(2 * BATCH) + c] = x[n, numba.uint64(2)]
-            w[rv + c] = v[n, numba.uint64(0)]
-            w[rv + numba.uint64(BATCH) + c] = v[n, numba.uint64(1)]
-            w[rv + numba.uint64(2 * BATCH) + c] = v[n, numba.uint64(2)]
+    step = numba.uint64(BATCH)
+    for c in range(nb):
+        p = numba.uint64(points[k0 + c])
+        row = numba.uint64(_X * BATCH + c)
+        for node in range(8):
+            n = numba.uint64(cells[p, numba.uint64(node)])
+            w[row] = x[n, numba.uint64(0)]
+            w[row + step] = x[n, numba.uint64(1)]
+            w[row + numba.uint64(2 * BATCH)] = x[n, numba.uint64(2)]
+            w[row + numba.uint64((_V - _X) * BATCH)] = v[n, numba.uint64(0)]
+            w[row + numba.uint64((_V - _X + 1) * BATCH)] = v[n, numba.uint64(1)]
+            w[row + numba.uint64((_V - _X + 2) * BATCH)] = v[n, numba.uint64(2)]
+            row += numba.uint64(3 * BATCH)
     for c in range(nb):
         p = numba.uint64(points[k0 + c])
         for i in range(6):
