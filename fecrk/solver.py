@@ -389,6 +389,7 @@ class ExplicitSolver:
         if np.any(self.mass[: md.num_nodes_owned] <= 0):
             raise OptionError("some nodes have no mass (nodes not attached to any cell)")
         self._external_forces(0.0)
+        loaded = bool(self.model.pressures) or bool(np.any(np.asarray(self.model.body_force, float) != 0.0))
         total_force(self.f_ext, self.force)
         self._scatter(self._force_fn)
         dt_stable = self._global_check(*f0[3:7])
@@ -451,9 +452,10 @@ class ExplicitSolver:
                 self.energy["hourglass"] += res[1]
                 self.energy["bulk_viscosity"] += res[2]
                 self._dt_point = res[4]
-                self.f_ext_prev[:] = self.f_ext
-                self._external_forces(self.t)
-                self.energy["external_work"] += work_increment(self.f_ext_prev, self.f_ext, self.v, dt)
+                if loaded:          # else f_ext stays zero: skip three passes over the nodes
+                    self.f_ext_prev[:] = self.f_ext
+                    self._external_forces(self.t)
+                    self.energy["external_work"] += work_increment(self.f_ext_prev, self.f_ext, self.v, dt)
                 total_force(self.f_ext, self.force)
                 self._scatter(self._force_fn)
                 dt_stable = self._global_check(*res[3:7])
