@@ -465,6 +465,10 @@ def _fill_shape_functions(offsets, nodes, node_X, node_a, point_X, psi, dpsi_dX,
             psi[k] = bH * phi
 
 
+#: k-nearest queries with more (point, neighbour) entries than this use all cores
+PARALLEL_QUERY_ENTRIES = 200_000
+
+
 def _candidate_neighbours(tree, point_X, radius):
     """Nodes within Chebyshev distance ``radius`` of each point, as CSR (offsets int64, nodes int64).
 
@@ -476,11 +480,16 @@ def _candidate_neighbours(tree, point_X, radius):
     num_points = point_X.shape[0]
     num_nodes = tree.n
     bound = radius * (1.0 + 1e-9)  # candidates only; the exact box test follows
-    rng = np.random.default_rng(12345)
-    sample = point_X if num_points <= 2000 else point_X[rng.choice(num_points, 2000, replace=False)]
+    if num_points <= 2000:
+        sample = point_X
+    else:
+        sample = point_X[np.random.default_rng(12345).choice(num_points, 2000, replace=False)]
     k = int(np.max(tree.query_ball_point(sample, bound, p=np.inf, return_length=True)))
     k = max(1, min(num_nodes, k + k // 4 + 1))
-    _, index = tree.query(point_X, k=k, distance_upper_bound=bound, p=np.inf, workers=-1)
+    # Threads only pay for large queries: starting them costs about 2 ms, more than a conversion's
+    # few dozen points take to search (the result does not depend on the number of workers)
+    workers = -1 if num_points * k > PARALLEL_QUERY_ENTRIES else 1
+    _, index = tree.query(point_X, k=k, distance_upper_bound=bound, p=np.inf, workers=workers)
     index = np.asarray(index, dtype=np.int64).reshape(num_points, k)
     valid = index < num_nodes
     counts = valid.sum(axis=1)
