@@ -23,6 +23,7 @@ forces). ``"vci"`` corrects the RK gradients variationally consistently (:mod:`f
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 from mpi4py import MPI
 from scipy.spatial import cKDTree
@@ -35,6 +36,64 @@ NODE_FE, NODE_COUPLED, NODE_RK = 0, 1, 2
 
 #: Trigger variables computed from the stress (Pa); any material history variable also works
 STRESS_TRIGGERS = ("pressure", "von_mises")
+
+
+#: Trigger kinds of :func:`fired_points`
+TRIGGER_HISTORY, TRIGGER_PRESSURE, TRIGGER_VON_MISES = 0, 1, 2
+
+
+@numba.njit(cache=True)
+def fired_points(candidates, kind, point_part, part_column, history, stress, threshold, out):
+    """Write the ``candidates`` whose trigger value is >= ``threshold`` into ``out``; return how many.
+
+    The value is ``history[p, part_column[part]]`` (kind TRIGGER_HISTORY; -inf in parts with column
+    -1), the pressure ``-tr(sigma)/3`` (Pa) or the von Mises stress (Pa). NaN never fires. One pass,
+    no allocation: this runs after every step.
+    """
+    n = 0
+    for j in range(candidates.shape[0]):
+        p = candidates[j]
+        if kind == TRIGGER_HISTORY:
+            column = part_column[point_part[p]]
+            value = history[p, column] if column >= 0 else -np.inf
+        else:
+            s0 = stress[p, 0]
+            s1 = stress[p, 1]
+            s2 = stress[p, 2]
+            mean = (s0 + s1 + s2) / 3.0
+            if kind == TRIGGER_PRESSURE:
+                value = -mean
+            else:
+                d0 = s0 - mean
+                d1 = s1 - mean
+                d2 = s2 - mean
+                j2 = (0.5 * (d0 * d0 + d1 * d1 + d2 * d2)
+                      + (stress[p, 3] * stress[p, 3] + stress[p, 4] * stress[p, 4] + stress[p, 5] * stress[p, 5]))
+                value = np.sqrt(3.0 * j2)
+        if value >= threshold:
+            out[n] = p
+            n += 1
+    return n
+
+
+@numba.njit(cache=True)
+def _node_classes_into(cells, R, rmax, rmin, classes):
+    for node in range(rmax.shape[0]):
+        rmax[node] = 0.0
+        rmin[node] = 1.0
+    for p in range(cells.shape[0]):
+        r = R[p]
+        for a in range(cells.shape[1]):
+            node = cells[p, a]
+            rmax[node] = max(rmax[node], r)
+            rmin[node] = min(rmin[node], r)
+    for node in range(rmax.shape[0]):
+        if rmax[node] == 0.0:
+            classes[node] = NODE_FE
+        elif rmin[node] >= 1.0:
+            classes[node] = NODE_RK
+        else:
+            classes[node] = NODE_COUPLED
 
 
 class CouplingError(ValueError):
@@ -93,9 +152,14 @@ class RKPointSet:
             self._rebuild(solver)
         elif self.method == "coupled":
             try:
-                self._trigger_columns(solver)
+                columns = self._trigger_columns(solver)
             except KeyError as exc:
                 raise CouplingError(f"trigger_variable = {self.trigger_name!r}: {exc.args[0]}") from None
+            self._trigger_kind = {"pressure": TRIGGER_PRESSURE, "von_mises": TRIGGER_VON_MISES}.get(
+                self.trigger_name, TRIGGER_HISTORY)
+            self._part_column = np.full(max(len(solver.model.parts), 1), -1, dtype=np.int64)
+            for index, column in columns:
+                self._part_column[index] = column
 
     # ---- tables ---------------------------------------------------------------------------------
     def _rebuild(self, solver):
@@ -245,12 +309,15 @@ class RKPointSet:
             # FE points that may convert; recomputed only when the FE list changes
             self._candidates = solver.fe_points[~self.fe_only[solver.fe_points]]
             self._candidates_for = solver.fe_points
-        candidates = self._candidates
-        fired = candidates[self._trigger_values(solver, candidates) >= self.trigger_threshold]
+            self._fired = np.empty_like(self._candidates)
+        state = solver.state
+        n_fired = fired_points(self._candidates, self._trigger_kind, state.part, self._part_column, state.history,
+                               state.stress, float(self.trigger_threshold), self._fired)
         comm = solver.comm
-        n_new = comm.allreduce(int(fired.size)) if comm.size > 1 else int(fired.size)
+        n_new = comm.allreduce(n_fired) if comm.size > 1 else n_fired
         if n_new == 0:
             return 0
+        fired = self._fired[:n_fired].copy()
         solver.state.triggered[fired] = 1.0
         centres = np.concatenate(comm.allgather(self.centroids[fired])) if comm.size > 1 else self.centroids[fired]
         self._triggered = centres if not hasattr(self, "_triggered") else np.vstack([self._triggered, centres])
@@ -275,13 +342,9 @@ class RKPointSet:
     def node_classes(self, solver) -> np.ndarray:
         """Per local node: 0 FE, 1 coupled, 2 RK (from the R of the points it touches)."""
         md = solver.mesh
-        rmax = np.zeros(md.num_nodes)
-        rmin = np.ones(md.num_nodes)
-        np.maximum.at(rmax, md.cells.ravel(), np.repeat(self.R, 8))
-        np.minimum.at(rmin, md.cells.ravel(), np.repeat(self.R, 8))
-        cls = np.full(md.num_nodes, NODE_COUPLED, dtype=np.int64)
-        cls[rmax == 0.0] = NODE_FE
-        cls[rmin >= 1.0] = NODE_RK
+        cls = np.empty(md.num_nodes, dtype=np.int64)
+        # np.maximum.at over the cells costs about 1 ms; the uuc scene asks at most history rows
+        _node_classes_into(md.cells, self.R, np.empty(md.num_nodes), np.empty(md.num_nodes), cls)
         return cls
 
     def summary(self, solver) -> dict:
