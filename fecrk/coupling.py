@@ -204,19 +204,25 @@ class RKPointSet:
         if cached is None:
             new = points
         else:
-            new = points[~np.isin(points, cached[0])]
+            new = points[~self._has_row[points]]
         if new.size:
-            t = build_rk_tables(md.X, self.node_h, self.centroids[new], self.support)
+            if getattr(self, "_node_tree", None) is None:
+                self._node_tree = cKDTree(md.X)        # the reference nodes never move
+            t = build_rk_tables(md.X, self.node_h, self.centroids[new], self.support, tree=self._node_tree)
             counts = np.diff(t.offsets)
             fresh = (new, t.offsets.astype(np.int64), t.nodes.astype(np.int64), t.psi, t.dpsi_dX)
             cached = fresh if cached is None else merge_rows(cached, fresh)
             self._rk_cache = cached
+            self._has_row = np.zeros(md.num_cells, dtype=bool)      # cell -> has a cached RK row
+            self._has_row[cached[0]] = True
         else:
             counts = np.zeros(0, dtype=np.int64)
         self._check_halo(md, counts, new)          # collective: every rank takes part
         if cached is None:
             return None
-        keep = np.isin(cached[0], points)
+        keep = np.zeros(md.num_cells, dtype=bool)
+        keep[points] = True
+        keep = keep[cached[0]]
         if not keep.all():
             cached = select_rows(cached, keep)
         return cached[1:]

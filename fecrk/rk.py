@@ -598,7 +598,7 @@ def _smallest_working_support(tree, node_X, node_h, points, support, cond_limit)
     return None
 
 
-def build_rk_tables(node_X, node_h, point_X, support, cond_limit=DEFAULT_COND_LIMIT) -> RKTables:
+def build_rk_tables(node_X, node_h, point_X, support, cond_limit=DEFAULT_COND_LIMIT, tree=None) -> RKTables:
     """Linear Lagrangian RK shape functions and reference gradients at ``point_X``, as CSR tables.
 
     Neighbours come from a KD-tree (``scipy.spatial.cKDTree``) query in the Chebyshev norm with the
@@ -612,6 +612,8 @@ def build_rk_tables(node_X, node_h, point_X, support, cond_limit=DEFAULT_COND_LI
         support: normalised support s in [1, 3]; node I's box half-widths are ``s * node_h[I]``.
         cond_limit: largest accepted 1-norm condition number of a point's scaled moment matrix
             (see the module docstring for why 1e8).
+        tree: a ``cKDTree(node_X)`` to reuse (callers that build rows for a few points at a time,
+            as the coupled method's conversions do); built here when None.
 
     Returns:
         The :class:`RKTables`.
@@ -626,7 +628,10 @@ def build_rk_tables(node_X, node_h, point_X, support, cond_limit=DEFAULT_COND_LI
     if not cond_limit > 1.0:
         raise ValueError(f"cond_limit = {cond_limit!r} must be > 1")
     node_X, node_h, point_X = _validated(node_X, node_h, point_X)
-    tree = cKDTree(node_X)
+    if tree is None:
+        tree = cKDTree(node_X)
+    elif tree.n != len(node_X):
+        raise ValueError(f"tree holds {tree.n} nodes, node_X {len(node_X)}")
     tables = _build_unchecked(tree, node_X, node_h, point_X, support)
 
     failing = np.flatnonzero(~(tables.condition <= cond_limit))  # NaN condition fails too
