@@ -1,11 +1,18 @@
 """Coupled-method overhead: the ``uuc`` scene with method=fe and method=coupled in one process."""
 from __future__ import annotations
 
+import time
 
-def bench_coupled(cells: int = 16, repeat: int = 2) -> dict:
+import numpy as np
+
+
+def bench_coupled(cells: int = 16, repeat: int = 3) -> dict:
     """Wall time of the uuc scene (same mesh) with fe and coupled; overhead = coupled / fe - 1.
 
-    Each method runs ``repeat + 1`` times (the first compiles); the best wall time counts.
+    One untimed pass of each method compiles; then ``repeat`` rounds run fe and coupled back to back
+    (interleaved, so that a change in the machine's load hits both) and the best wall time of each
+    counts (``overhead_per_round`` shows the spread). Also returns the per-point cost of the FE and RK force kernels on the coupled run's final
+    RK points (:func:`kernel_costs`).
     """
     import tempfile
 
@@ -15,16 +22,78 @@ def bench_coupled(cells: int = 16, repeat: int = 2) -> dict:
     values = {"progress_interval": 0, "cells": cells or 16}
     best = {}
     info = {}
-    for method in ("fe", "coupled"):
-        for _ in range(repeat + 1):
+    rounds = []
+    solver = None
+    for round_ in range(repeat + 1):                # round 0 compiles
+        wall = {}
+        for method in ("fe", "coupled"):
             with tempfile.TemporaryDirectory() as out:
                 solver, result = run_scene("uuc", dict(values, method=method), output_dir=out,
                                            comm=MPI.COMM_WORLD)
-            wall = result.summary["wall_s"]
-            best[method] = min(best.get(method, float("inf")), wall)
-        info[method] = result.summary
+            wall[method] = result.summary["wall_s"]
+            if round_ > 0:
+                best[method] = min(best.get(method, float("inf")), wall[method])
+            info[method] = result.summary
+        if round_ > 0:
+            rounds.append(wall["coupled"] / wall["fe"] - 1.0)
     c = info["coupled"]
-    return {"fe_wall_s": best["fe"], "coupled_wall_s": best["coupled"],
-            "overhead": best["coupled"] / best["fe"] - 1.0, "cells": c["cells"], "steps": c["steps"],
-            "rk_points_final": c.get("rk_points", 0), "points_converted": c.get("points_converted", 0),
-            "peak_ratio_fe": info["fe"].get("peak_ratio"), "peak_ratio_coupled": c.get("peak_ratio")}
+    out = {"fe_wall_s": best["fe"], "coupled_wall_s": best["coupled"],
+           "overhead": best["coupled"] / best["fe"] - 1.0, "overhead_per_round": rounds, "cells": c["cells"], "steps": c["steps"],
+           "rk_points_final": c.get("rk_points", 0), "points_converted": c.get("points_converted", 0),
+           "peak_ratio_fe": info["fe"].get("peak_ratio"), "peak_ratio_coupled": c.get("peak_ratio")}
+    out.update(kernel_costs(solver))
+    return out
+
+
+def kernel_costs(solver, reps: int = 200) -> dict:
+    """ns per point of one FE and one RK force pass over the RK points of ``solver`` (same points, state).
+
+    Both kernels run on a copy of the final state, restored before every pass (the restore is timed
+    alone and subtracted), with the last step's dt: the material update, hourglass and time-step work
+    of a real step. Returns ``fe_kernel_ns_per_point``, ``rk_kernel_ns_per_point`` and their ratio.
+    """
+    from fecrk import forces
+    from fecrk.forces_rk import rk_forces_flat
+    rk = solver.rk
+    points = rk.points
+    if points.size == 0:
+        return {}
+    pristine = [a.copy() for a in solver.state.kernel_tuple()]
+    work = [a.copy() for a in pristine]
+    cells, x, v, force = solver.mesh.cells, solver.x, solver.v, np.zeros_like(solver.force)
+    mats = solver._materials()
+    o = solver.options
+    dt, hg, bq, bl = float(solver.dt_prev), float(o.hourglass), float(o.bulk_quadratic), float(o.bulk_linear)
+    offsets, nodes, _, dpsi_dX, volume0 = rk.tables
+    grad_v, deps = np.zeros((3, 3)), np.zeros(6)
+
+    def restore():
+        for w, p in zip(work, pristine):
+            np.copyto(w, p)
+
+    def fe_pass():
+        restore()
+        forces.fe_forces_flat(points, cells, x, v, *work, *mats, dt, hg, bq, bl, bool(o.check_corners), force)
+
+    def rk_pass():
+        restore()
+        rk_forces_flat(points, rk.rows, cells, x, v, offsets, nodes, dpsi_dX, volume0, *work[:4], work[5], *mats,
+                       dt, hg, bq, bl, force, grad_v, deps)
+
+    def best_of(fn):
+        fn()
+        best = np.inf
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                fn()
+            best = min(best, (time.perf_counter() - t0) / reps)
+        return best
+
+    t_restore = best_of(restore)
+    t_fe = t_rk = np.inf
+    for _ in range(2):                      # alternate, as the wall times above
+        t_fe = min(t_fe, best_of(fe_pass) - t_restore)
+        t_rk = min(t_rk, best_of(rk_pass) - t_restore)
+    return {"kernel_points": int(points.size), "fe_kernel_ns_per_point": t_fe / points.size * 1e9,
+            "rk_kernel_ns_per_point": t_rk / points.size * 1e9, "rk_over_fe_kernel": t_rk / t_fe}
