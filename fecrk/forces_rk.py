@@ -18,7 +18,8 @@ Per point and step (:func:`rk_point`; the textbook forms, computed as in "The po
    Gauss quadrature of the reference cell, ``dOmega = J dOmega_0``), scattered into ``force``;
 3. Flanagan-Belytschko viscous hourglass forces on the cell's 8 vertices with the cell's *exact*
    current volume (Section 2.5, "viscous type with exact volume"), as for FE cells;
-4. the point's stable time step (see :func:`rk_length` and below);
+4. the point's stable time step (see :func:`rk_length` and below; the loop takes the exact
+   eigenvalue only at points that a cheap bound cannot rule out of setting the minimum);
 5. failure codes: ``J_mid <= 0`` or ``J <= 0`` -> :data:`FAIL_RK_JACOBIAN`, non-finite material
    response -> ``FAIL_MATERIAL``.
 
@@ -79,6 +80,9 @@ from fecrk.materials.dispatch import material_update
 
 FAIL_RK_JACOBIAN = 4  # det F <= 0 at an RK / coupled point (mid-step or end of step)
 
+# Relative margin of the "cannot set the step" test in _rk_range, far above its round-off (1e-15)
+STEP_SLACK = 1e-10
+
 #: FE messages plus the RK one (``fecrk.forces.FAIL_MESSAGES`` is left untouched).
 FAIL_MESSAGES_RK = dict(FAIL_MESSAGES)
 FAIL_MESSAGES_RK[FAIL_RK_JACOBIAN] = ("non-positive RK deformation-gradient determinant det F "
@@ -132,6 +136,61 @@ def sym3_max_eigenvalue(a00, a11, a22, a01, a12, a02):
     else:
         phi = np.arccos(r) / 3.0
     return q + 2.0 * p * np.cos(phi)
+
+
+# cos(arccos(r) / 3) = cos(2 arccos(u) / 3) with u = sqrt((1 + r) / 2) is smooth in u on [0, 1] (in r it
+# has a square-root singularity at r = -1): its degree-8 Chebyshev fit, a polynomial in t = 2u - 1, is
+# within 3.3e-9 of it (checked on 2e6 points), and the trigonometric form as computed is within about
+# 1.3e-8 of the true value (arccos near -1). COS_THIRD_SLACK covers both three times over.
+COS_THIRD_POLY = (0.7660444427225115, 0.24740904192312355, -0.015509168815887837, 0.002466673998472584,
+                  -0.0005042794394212828, 0.00011529349980156711, -2.849672871075621e-05,
+                  8.987735540301629e-06, -2.497324756974722e-06)
+COS_THIRD_SLACK = 1e-7
+
+
+@numba.njit(cache=True, inline="always")
+def sym3_max_eigenvalue_upper(a00, a11, a22, a01, a12, a02):
+    """An upper bound on :func:`sym3_max_eigenvalue` as computed, above it by at most about 2.3e-7 p
+    (``p = sqrt(tr((A - qI)^2) / 6)``, the eigenvalues' spread; tests/test_forces_rk.py checks both).
+
+    The same closed form with cos(arccos(r) / 3) replaced by a polynomial plus its error bound: no
+    arccos, no cos. Equal to it (the largest diagonal entry) for a diagonal matrix.
+    """
+    p1 = a01 * a01 + a12 * a12 + a02 * a02
+    if p1 == 0.0:
+        return max(a00, max(a11, a22))
+    q = (a00 + a11 + a22) / 3.0
+    b00 = a00 - q
+    b11 = a11 - q
+    b22 = a22 - q
+    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
+    p = np.sqrt(p2 * (1.0 / 6.0))
+    detb = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+            + a02 * (a01 * a12 - b11 * a02))
+    r = min(max(detb / (2.0 * p * p * p), -1.0), 1.0)
+    t = 2.0 * np.sqrt(0.5 + 0.5 * r) - 1.0
+    c = COS_THIRD_POLY
+    # Estrin's scheme: a shorter dependency chain than Horner's
+    t2 = t * t
+    t4 = t2 * t2
+    cos_third = ((c[0] + t * c[1]) + t2 * (c[2] + t * c[3])) + t4 * (((c[4] + t * c[5]) + t2 * (c[6] + t * c[7]))
+                                                                  + t4 * c[8])
+    return q + 2.0 * p * (cos_third + COS_THIRD_SLACK)
+
+
+@numba.njit(cache=True, inline="always")
+def step_exceeds(length, c, tr_d, bulk_quadratic, bulk_linear, dt_ref):
+    """True when ``point_time_step(length, 1, c^2 rho, rho, tr_d, ...) >= dt_ref`` (no sqrt, no division).
+
+    The step ``L / (Q + sqrt(Q^2 + c^2))`` with ``Q = bulk_linear c + bulk_quadratic L |tr_d|`` (Q = 0
+    unless compressing) is at least ``D`` exactly when ``L - D Q >= 0`` and
+    ``(L - D Q)^2 >= D^2 (Q^2 + c^2)``.
+    """
+    qb = 0.0
+    if tr_d < 0.0:
+        qb = bulk_linear * c + bulk_quadratic * length * abs(tr_d)
+    room = length - dt_ref * qb
+    return room >= 0.0 and room * room >= dt_ref * dt_ref * (qb * qb + c * c)
 
 
 @numba.njit(cache=True, inline="always")
@@ -453,16 +512,24 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                 _add3(force, n5, fx[5], fy[5], fz[5])
                 _add3(force, n6, fx[6], fy[6], fz[6])
                 _add3(force, n7, fx[7], fy[7], fz[7])
-        # ---- stable time step (rk_length of the end-of-step derivatives)
-        lam = sym3_max_eigenvalue(g00, g11, g22, g01, g12, g02)
-        length = 2.0 * np.sqrt((g00 + g11 + g22) / lam) / l1
-        dt_p = min(point_time_step(length, 1.0, modulus, rho, tr_d, bulk_quadratic, bulk_linear), dt_hg)
         e_int += d_int
         e_hg += power * dt
         e_bv += d_bv
-        if dt_p < dt_min:
-            dt_min = dt_p
-            dt_point = p
+        # ---- stable time step (rk_length of the end-of-step derivatives). Only the smallest step counts:
+        # the exact eigenvalue (arccos and cos) is taken only where a lower bound on the point's step
+        # (from an upper bound on lambda_max) does not rule it out, so dt_min and dt_point are exactly
+        # those of computing it at every point
+        trace = g00 + g11 + g22
+        dt_ref = dt_min * (1.0 + STEP_SLACK)
+        if not (dt_hg >= dt_ref and step_exceeds(
+                np.sqrt(4.0 * trace / (sym3_max_eigenvalue_upper(g00, g11, g22, g01, g12, g02) * (l1 * l1))), c,
+                tr_d, bulk_quadratic, bulk_linear, dt_ref)):
+            lam = sym3_max_eigenvalue(g00, g11, g22, g01, g12, g02)
+            length = 2.0 * np.sqrt(trace / lam) / l1
+            dt_p = min(point_time_step(length, 1.0, modulus, rho, tr_d, bulk_quadratic, bulk_linear), dt_hg)
+            if dt_p < dt_min:
+                dt_min = dt_p
+                dt_point = p
     return e_int, e_hg, e_bv, dt_min, dt_point, -1, FAIL_NONE
 
 

@@ -110,6 +110,71 @@ def test_det_inv3_and_max_eigenvalue_match_numpy():
     assert frk.sym3_max_eigenvalue(4.0, 4.0, 4.0, 0.0, 0.0, 0.0) == 4.0
 
 
+def test_max_eigenvalue_upper_bound_is_tight_and_never_below():
+    """sym3_max_eigenvalue_upper >= sym3_max_eigenvalue as computed, within 2.5e-7 of the spread p,
+    on random matrices and on the near-degenerate ones of box cells (r near +-1, near-isotropic)."""
+    rng = np.random.default_rng(3)
+    cases = []
+    for _ in range(2000):
+        B = rng.standard_normal((3, 3))
+        cases.append(B @ B.T)
+    for eps in (1e-2, 1e-5, 1e-8, 1e-11):
+        for lam in ([1.0, 1.0, 1.0 - eps], [1.0, 1.0 - eps, 1.0 - eps], [1.0, 1.0 + eps, 1.0 - eps]):
+            for _ in range(200):
+                Q, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+                cases.append(5e3 * (Q * np.asarray(lam)) @ Q.T)
+    for S in cases:
+        args = (S[0, 0], S[1, 1], S[2, 2], S[0, 1], S[1, 2], S[0, 2])
+        lam = frk.sym3_max_eigenvalue(*args)
+        upper = frk.sym3_max_eigenvalue_upper(*args)
+        q = np.trace(S) / 3.0
+        p = np.sqrt(np.sum((S - q * np.eye(3)) ** 2) / 6.0)
+        assert lam <= upper <= lam + 2.5e-7 * p + 1e-15 * abs(lam)
+    assert frk.sym3_max_eigenvalue_upper(2.0, 5.0, 3.0, 0.0, 0.0, 0.0) == 5.0
+
+
+@pytest.mark.parametrize("tr_d", [0.0, 3.0, -40.0, -4e4])
+def test_step_exceeds_agrees_with_point_time_step(tr_d):
+    """The sqrt-free test step >= D is point_time_step(...) >= D, away from a 1e-12 band at equality."""
+    rho, modulus, bq, bl = 2400.0, 3.3e10, 1.5, 0.06
+    c = np.sqrt(modulus / rho)
+    for length in (1e-3, 0.02, 0.5):
+        dt = forces.point_time_step(length, 1.0, modulus, rho, tr_d, bq, bl)
+        for factor in (0.5, 1.0 - 1e-9, 1.0 + 1e-9, 2.0):
+            assert frk.step_exceeds(length, c, tr_d, bq, bl, factor * dt) == (factor < 1.0)
+
+
+def test_loop_step_is_the_exact_minimum_over_points():
+    """The RK loop evaluates the exact eigenvalue only where a bound cannot rule a point out: its
+    dt_min and dt_point equal the minimum over single-point calls (which always evaluate it), also
+    when the steps differ only by round-off (a homogeneous deformation of a regular grid)."""
+    ctrl = controls(1e-7, hourglass=0.1, bq=1.5, bl=0.06)
+    Q, _ = np.linalg.qr(np.random.default_rng(7).standard_normal((3, 3)))
+    cases = [(0.4, 0.3, 1.01, None), (0.4, 0.3, 2.0, None),
+             (0.0, 0.0, 1.01, Q * np.array([1.0, 1.0, 0.99])),      # lambda_max separated (r near 1)
+             (0.0, 0.0, 1.01, Q * np.array([1.0, 0.99, 0.99]))]     # two largest equal (r near -1)
+    for jitter, spread, support, M in cases:
+        X, cells = hex_grid(4, jitter=jitter, seed=11)
+        nc = len(cells)
+        points = np.arange(nc)
+        x = warp(X, 0.03) if M is None else X @ M.T
+        v = (5.0 * np.sin(X) if M is None else 0.0 * X) - np.array([0.0, 0.0, 1.0]) * X   # compressing
+        tables = point_tables(X, cells, points, support)
+        state = make_state(nc)
+        state[2][:] *= 1.0 + spread * np.random.default_rng(2).random(nc)
+        singles = []
+        for p in points:
+            st = tuple(a.copy() for a in state)
+            out = frk.rk_point(p, p, (cells, x, v), tables, st, make_materials(nc), ctrl,
+                               frk.make_rk_scratch(0), np.zeros_like(X))
+            singles.append(out[3])
+        st = tuple(a.copy() for a in state)
+        out = frk.rk_forces_serial(points, points, (cells, x, v), tables, st, make_materials(nc), ctrl,
+                                   np.zeros_like(X))
+        assert out[6] == forces.FAIL_NONE
+        assert out[3] == min(singles) and out[4] == int(np.argmin(singles))
+
+
 # --------------------------------------------------------------------------------------------------
 # Rows: FE row, blending, tables
 # --------------------------------------------------------------------------------------------------
