@@ -23,33 +23,40 @@ def _block(cells: int, method: str, support: float, steps: int):
     return solver, setup
 
 
-def _ns_per_point_cycle(cells, method, support, steps, repeat):
-    best = np.inf
-    setup = None
-    solver = None
-    for _ in range(repeat + 1):                     # the first pass compiles
-        solver, setup = _block(cells, method, support, steps)
-        result = solver.run()
-        best = min(best, result.summary["wall_s"] / (steps * cells ** 3) * 1e9)
-    return best, setup, solver
+def _ns_per_point_cycle(cells, method, support, steps):
+    solver, setup = _block(cells, method, support, steps)
+    result = solver.run()
+    return result.summary["wall_s"] / (steps * cells ** 3) * 1e9, setup, solver
 
 
 def bench_rk(cells: int = 40, support: float = 1.01, steps: int = 10, repeat: int = 2,
              extra_supports=(1.6, 2.0)) -> dict:
     """Full explicit steps of an elastic block: every point RK (no constraints) versus every point FE.
 
-    Returns rk_ns_per_point_cycle, fe_ns_per_element_cycle, ratio, setup_s (RK tables), bytes_per_point,
-    neighbours_per_point, and the same ratio / set-up / bytes for ``extra_supports``.
+    One untimed round compiles; then ``repeat`` rounds run FE and every support back to back
+    (interleaved, so that a change in the machine's load hits all of them) and the best time of each
+    counts. Returns rk_ns_per_point_cycle, fe_ns_per_element_cycle, ratio, setup_s (RK tables),
+    bytes_per_point, neighbours_per_point, and the same ratio / set-up / bytes for ``extra_supports``.
     """
-    fe_ns, _, _ = _ns_per_point_cycle(cells, "fe", support, steps, repeat)
+    supports = (support,) + tuple(x for x in extra_supports if x != support)
+    best = {}
+    last = {}
+    for round_ in range(repeat + 1):                # round 0 compiles
+        for key in ("fe",) + supports:
+            method, s = ("fe", support) if key == "fe" else ("rk", key)
+            ns, setup, solver = _ns_per_point_cycle(cells, method, s, steps)
+            if round_ > 0:
+                best[key] = min(best.get(key, np.inf), ns)
+            last[key] = (setup, solver)
+    fe_ns = best["fe"]
     out = {"cells": cells ** 3, "support": support, "fe_ns_per_element_cycle": fe_ns}
-    for s in (support,) + tuple(x for x in extra_supports if x != support):
-        rk_ns, setup, solver = _ns_per_point_cycle(cells, "rk", s, steps, repeat)
+    for s in supports:
+        setup, solver = last[s]
         tables = solver.rk.tables
         nbytes = sum(a.nbytes for a in tables)
         key = "" if s == support else f"_s{s:g}"
-        out["rk_ns_per_point_cycle" + key] = rk_ns
-        out["ratio" + key] = rk_ns / fe_ns
+        out["rk_ns_per_point_cycle" + key] = best[s]
+        out["ratio" + key] = best[s] / fe_ns
         out["setup_s" + key] = setup
         out["bytes_per_point" + key] = nbytes / solver.rk.points.size
         out["neighbours_per_point" + key] = float(tables[0][-1]) / solver.rk.points.size
