@@ -88,10 +88,10 @@ def _node_classes_into(cells, R, rmax, rmin, classes):
             rmax[node] = max(rmax[node], r)
             rmin[node] = min(rmin[node], r)
     for node in range(rmax.shape[0]):
-        if rmax[node] == 0.0:
-            classes[node] = NODE_FE
-        elif rmin[node] >= 1.0:
+        if rmin[node] >= 1.0:     # also a node no cell touches, as the np.minimum.at form had it
             classes[node] = NODE_RK
+        elif rmax[node] == 0.0:
+            classes[node] = NODE_FE
         else:
             classes[node] = NODE_COUPLED
 

@@ -103,3 +103,48 @@ def test_restart_of_a_coupled_run_with_conversions(tmp_path):
     np.testing.assert_allclose(again.state.stress, full.state.stress, rtol=0,
                                atol=1e-10 * np.abs(full.state.stress).max())
     np.testing.assert_array_equal(again.state.coupling, full.state.coupling)
+
+
+def test_fired_points_matches_the_numpy_trigger_values():
+    """The per-step trigger kernel fires exactly where the trigger value (RKPointSet._trigger_values'
+    formulas) reaches the threshold: history column per part (-inf without one), pressure, von Mises."""
+    from fecrk import coupling
+    rng = np.random.default_rng(4)
+    n = 500
+    stress = 1e6 * rng.standard_normal((n, 6))
+    history = rng.random((n, 3)) * 2.0
+    history[7, 1] = np.nan                                  # NaN never fires
+    part = rng.integers(0, 2, n)
+    part_column = np.array([1, -1])                         # part 1 lacks the variable
+    candidates = np.sort(rng.choice(n, 300, replace=False)).astype(np.int64)
+    candidates[0] = 7
+    candidates.sort()
+    out = np.empty_like(candidates)
+    p = -(stress[:, 0] + stress[:, 1] + stress[:, 2]) / 3.0
+    dev = stress[:, :3] + p[:, None]
+    vm = np.sqrt(3.0 * (0.5 * np.sum(dev ** 2, axis=1) + np.sum(stress[:, 3:] ** 2, axis=1)))
+    hist = np.where(part_column[part] >= 0, history[np.arange(n), np.maximum(part_column[part], 0)], -np.inf)
+    for kind, values, threshold in ((coupling.TRIGGER_HISTORY, hist, 1.2), (coupling.TRIGGER_HISTORY, hist, -np.inf),
+                                    (coupling.TRIGGER_PRESSURE, p, 3e5), (coupling.TRIGGER_VON_MISES, vm, 2.5e6)):
+        count = coupling.fired_points(candidates, kind, part, part_column, history, stress, threshold, out)
+        expected = candidates[values[candidates] >= threshold]
+        assert count > 0
+        np.testing.assert_array_equal(out[:count], expected)
+
+
+def test_node_classes_kernel_matches_scatter_max_min():
+    from fecrk import coupling
+    rng = np.random.default_rng(5)
+    cells = rng.integers(0, 60, (40, 8)).astype(np.int64)
+    R = np.where(rng.random(40) < 0.3, 1.0, np.where(rng.random(40) < 0.5, 0.0, rng.random(40)))
+    rmax = np.zeros(70)
+    rmin = np.ones(70)
+    np.maximum.at(rmax, cells.ravel(), np.repeat(R, 8))
+    np.minimum.at(rmin, cells.ravel(), np.repeat(R, 8))
+    expected = np.full(70, coupling.NODE_COUPLED)
+    expected[rmax == 0.0] = coupling.NODE_FE
+    expected[rmin >= 1.0] = coupling.NODE_RK
+    classes = np.empty(70, dtype=np.int64)
+    coupling._node_classes_into(cells, R, np.empty(70), np.empty(70), classes)
+    np.testing.assert_array_equal(classes, expected)
+    assert set(classes[:60]) == {coupling.NODE_FE, coupling.NODE_COUPLED, coupling.NODE_RK}
