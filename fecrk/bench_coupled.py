@@ -66,6 +66,8 @@ def kernel_costs(solver, reps: int = 200) -> dict:
     dt, hg, bq, bl = float(solver.dt_prev), float(o.hourglass), float(o.bulk_quadratic), float(o.bulk_linear)
     offsets, nodes, _, dpsi_dX, volume0 = rk.tables
     grad_v, deps = np.zeros((3, 3)), np.zeros(6)
+    # the SIMD FE kernel takes a caller-owned scratch buffer (fecrk.forces.SCRATCH_SIZE); the scalar one none
+    fe_scratch = (np.empty(forces.SCRATCH_SIZE),) if hasattr(forces, "SCRATCH_SIZE") else ()
 
     def restore():
         for w, p in zip(work, pristine):
@@ -73,7 +75,8 @@ def kernel_costs(solver, reps: int = 200) -> dict:
 
     def fe_pass():
         restore()
-        forces.fe_forces_flat(points, cells, x, v, *work, *mats, dt, hg, bq, bl, bool(o.check_corners), force)
+        forces.fe_forces_flat(points, cells, x, v, *work, *mats, dt, hg, bq, bl, bool(o.check_corners), force,
+                              *fe_scratch)
 
     def rk_pass():
         restore()
