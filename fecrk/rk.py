@@ -465,6 +465,10 @@ def _fill_shape_functions(offsets, nodes, node_X, node_a, point_X, psi, dpsi_dX,
             psi[k] = bH * phi
 
 
+#: k-nearest queries with more (point, neighbour) entries than this use all cores
+PARALLEL_QUERY_ENTRIES = 200_000
+
+
 def _candidate_neighbours(tree, point_X, radius):
     """Nodes within Chebyshev distance ``radius`` of each point, as CSR (offsets int64, nodes int64).
 
@@ -476,11 +480,16 @@ def _candidate_neighbours(tree, point_X, radius):
     num_points = point_X.shape[0]
     num_nodes = tree.n
     bound = radius * (1.0 + 1e-9)  # candidates only; the exact box test follows
-    rng = np.random.default_rng(12345)
-    sample = point_X if num_points <= 2000 else point_X[rng.choice(num_points, 2000, replace=False)]
+    if num_points <= 2000:
+        sample = point_X
+    else:
+        sample = point_X[np.random.default_rng(12345).choice(num_points, 2000, replace=False)]
     k = int(np.max(tree.query_ball_point(sample, bound, p=np.inf, return_length=True)))
     k = max(1, min(num_nodes, k + k // 4 + 1))
-    _, index = tree.query(point_X, k=k, distance_upper_bound=bound, p=np.inf, workers=-1)
+    # Threads only pay for large queries: starting them costs about 2 ms, more than a conversion's
+    # few dozen points take to search (the result does not depend on the number of workers)
+    workers = -1 if num_points * k > PARALLEL_QUERY_ENTRIES else 1
+    _, index = tree.query(point_X, k=k, distance_upper_bound=bound, p=np.inf, workers=workers)
     index = np.asarray(index, dtype=np.int64).reshape(num_points, k)
     valid = index < num_nodes
     counts = valid.sum(axis=1)
@@ -589,7 +598,7 @@ def _smallest_working_support(tree, node_X, node_h, points, support, cond_limit)
     return None
 
 
-def build_rk_tables(node_X, node_h, point_X, support, cond_limit=DEFAULT_COND_LIMIT) -> RKTables:
+def build_rk_tables(node_X, node_h, point_X, support, cond_limit=DEFAULT_COND_LIMIT, tree=None) -> RKTables:
     """Linear Lagrangian RK shape functions and reference gradients at ``point_X``, as CSR tables.
 
     Neighbours come from a KD-tree (``scipy.spatial.cKDTree``) query in the Chebyshev norm with the
@@ -603,6 +612,8 @@ def build_rk_tables(node_X, node_h, point_X, support, cond_limit=DEFAULT_COND_LI
         support: normalised support s in [1, 3]; node I's box half-widths are ``s * node_h[I]``.
         cond_limit: largest accepted 1-norm condition number of a point's scaled moment matrix
             (see the module docstring for why 1e8).
+        tree: a ``cKDTree(node_X)`` to reuse (callers that build rows for a few points at a time,
+            as the coupled method's conversions do); built here when None.
 
     Returns:
         The :class:`RKTables`.
@@ -617,7 +628,10 @@ def build_rk_tables(node_X, node_h, point_X, support, cond_limit=DEFAULT_COND_LI
     if not cond_limit > 1.0:
         raise ValueError(f"cond_limit = {cond_limit!r} must be > 1")
     node_X, node_h, point_X = _validated(node_X, node_h, point_X)
-    tree = cKDTree(node_X)
+    if tree is None:
+        tree = cKDTree(node_X)
+    elif tree.n != len(node_X):
+        raise ValueError(f"tree holds {tree.n} nodes, node_X {len(node_X)}")
     tables = _build_unchecked(tree, node_X, node_h, point_X, support)
 
     failing = np.flatnonzero(~(tables.condition <= cond_limit))  # NaN condition fails too
