@@ -40,38 +40,9 @@ def rotate_stress(s, w23, w31, w12):
     ``(w23, w31, w12)`` is the axial vector of the spin increment ``W dt``. Q is the Cayley
     transform of A, orthogonal to round-off, so invariants are preserved exactly.
     """
-    ax = 0.5 * w23
-    ay = 0.5 * w31
-    az = 0.5 * w12
-    k = 2.0 / (1.0 + ax * ax + ay * ay + az * az)
-    # A = [[0,-az,ay],[az,0,-ax],[-ay,ax,0]]; Q = I + k (A + A^2)
-    q00 = 1.0 + k * (-(ay * ay + az * az))
-    q11 = 1.0 + k * (-(ax * ax + az * az))
-    q22 = 1.0 + k * (-(ax * ax + ay * ay))
-    q01 = k * (-az + ax * ay)
-    q10 = k * (az + ax * ay)
-    q02 = k * (ay + ax * az)
-    q20 = k * (-ay + ax * az)
-    q12 = k * (-ax + ay * az)
-    q21 = k * (ax + ay * az)
-    s00, s11, s22, s01, s12, s20 = s[0], s[1], s[2], s[3], s[4], s[5]
-    # T = Q S
-    t00 = q00 * s00 + q01 * s01 + q02 * s20
-    t01 = q00 * s01 + q01 * s11 + q02 * s12
-    t02 = q00 * s20 + q01 * s12 + q02 * s22
-    t10 = q10 * s00 + q11 * s01 + q12 * s20
-    t11 = q10 * s01 + q11 * s11 + q12 * s12
-    t12 = q10 * s20 + q11 * s12 + q12 * s22
-    t20 = q20 * s00 + q21 * s01 + q22 * s20
-    t21 = q20 * s01 + q21 * s11 + q22 * s12
-    t22 = q20 * s20 + q21 * s12 + q22 * s22
-    # S' = T Q^T
-    s[0] = t00 * q00 + t01 * q01 + t02 * q02
-    s[1] = t10 * q10 + t11 * q11 + t12 * q12
-    s[2] = t20 * q20 + t21 * q21 + t22 * q22
-    s[3] = t00 * q10 + t01 * q11 + t02 * q12
-    s[4] = t10 * q20 + t11 * q21 + t12 * q22
-    s[5] = t20 * q00 + t21 * q01 + t22 * q02
+    r = rotate_stress_t(s[0], s[1], s[2], s[3], s[4], s[5], w23, w31, w12)
+    for i in range(6):
+        s[i] = r[i]
 
 
 @numba.njit(cache=True)
@@ -632,10 +603,37 @@ def _t_times_qt_t(t, q):
 def rotate_stress_t(s00, s11, s22, s01, s12, s20, w23, w31, w12):
     """Scalar :func:`rotate_stress`: returns the rotated Voigt stress as a 6-tuple.
 
-    Written as three small helpers so that LLVM inlines them into the SIMD batch loops.
+    The same arithmetic as the three helpers above (which the SIMD batch loops call), in one body:
+    the RK loop is too large for LLVM to inline the helpers into it, and the calls cost it 13 ns.
     """
-    q = _cayley_t(w23, w31, w12)
-    return _t_times_qt_t(_q_times_s_t(q, s00, s11, s22, s01, s12, s20), q)
+    ax = 0.5 * w23
+    ay = 0.5 * w31
+    az = 0.5 * w12
+    k = 2.0 / (1.0 + ax * ax + ay * ay + az * az)
+    q00 = 1.0 + k * (-(ay * ay + az * az))
+    q11 = 1.0 + k * (-(ax * ax + az * az))
+    q22 = 1.0 + k * (-(ax * ax + ay * ay))
+    q01 = k * (-az + ax * ay)
+    q10 = k * (az + ax * ay)
+    q02 = k * (ay + ax * az)
+    q20 = k * (-ay + ax * az)
+    q12 = k * (-ax + ay * az)
+    q21 = k * (ax + ay * az)
+    t00 = q00 * s00 + q01 * s01 + q02 * s20
+    t01 = q00 * s01 + q01 * s11 + q02 * s12
+    t02 = q00 * s20 + q01 * s12 + q02 * s22
+    t10 = q10 * s00 + q11 * s01 + q12 * s20
+    t11 = q10 * s01 + q11 * s11 + q12 * s12
+    t12 = q10 * s20 + q11 * s12 + q12 * s22
+    t20 = q20 * s00 + q21 * s01 + q22 * s20
+    t21 = q20 * s01 + q21 * s11 + q22 * s12
+    t22 = q20 * s20 + q21 * s12 + q22 * s22
+    return (t00 * q00 + t01 * q01 + t02 * q02,
+            t10 * q10 + t11 * q11 + t12 * q12,
+            t20 * q20 + t21 * q21 + t22 * q22,
+            t00 * q10 + t01 * q11 + t02 * q12,
+            t10 * q20 + t11 * q21 + t12 * q22,
+            t20 * q00 + t21 * q01 + t22 * q02)
 
 
 @numba.njit(cache=True)

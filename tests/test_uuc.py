@@ -313,3 +313,10 @@ def test_bench_kcc_smoke(monkeypatch):
     assert r["ratio"] == pytest.approx(r["fe_kcc_ns_per_element_cycle"] / r["elastic_ns_per_element_cycle"])
     assert r["population"]["elastic"] + r["population"]["hardening"] + r["population"]["softening"] == \
         pytest.approx(1.0)
+
+
+def test_run_ending_before_any_peak_still_writes_its_pictures(tmp_path_factory):
+    """A coupled run stopped after one step has no peak yet: the conversion picture says so."""
+    summary, out = _run(tmp_path_factory, "uuc_tiny", t_end=1e-9)
+    assert summary["status"] == "completed" and summary["steps"] == 1
+    assert os.path.getsize(os.path.join(out, "conversion.png")) > 0

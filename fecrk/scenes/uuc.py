@@ -525,8 +525,10 @@ class UUC(Scene):
             ax.set_box_aspect(tuple(hi - lo), zoom=1.3)
             ax.view_init(elev=18, azim=38)
             ax.set_axis_off()
+            over = row["deflection_over_peak"]      # None before a peak exists (very short runs)
+            over_text = f"{over:.2f} x peak" if over is not None else "no peak yet"
             ax.set_title(f"{row['label']}: deflection {row['deflection'] * 1e3:.2f} mm\n"
-                         f"({row['deflection_over_peak']:.2f} x peak), load {row['load'] * 1e-3:.0f} kN\n"
+                         f"({over_text}), load {row['load'] * 1e-3:.0f} kN\n"
                          f"{row['points_converted']} of {n_points} points RK/coupled", fontsize=8)
         handles = [Patch(facecolor="0.8", edgecolor="0.4", label="FE cells (solids)"),
                    Line2D([], [], ls="", marker="o", ms=4, color=colours[NODE_RK], label="RK nodes"),
