@@ -53,7 +53,7 @@ def kernel_costs(solver, reps: int = 200) -> dict:
     of a real step. Returns ``fe_kernel_ns_per_point``, ``rk_kernel_ns_per_point`` and their ratio.
     """
     from fecrk import forces
-    from fecrk.forces_rk import rk_forces_flat
+    from fecrk.forces_rk import RK_WORK_SIZE, rk_forces_flat
     rk = solver.rk
     points = rk.points
     if points.size == 0:
@@ -66,6 +66,7 @@ def kernel_costs(solver, reps: int = 200) -> dict:
     dt, hg, bq, bl = float(solver.dt_prev), float(o.hourglass), float(o.bulk_quadratic), float(o.bulk_linear)
     offsets, nodes, _, dpsi_dX, volume0 = rk.tables
     grad_v, deps = np.zeros((3, 3)), np.zeros(6)
+    rk_work = np.empty(RK_WORK_SIZE)
     # the SIMD FE kernel takes a caller-owned scratch buffer (fecrk.forces.SCRATCH_SIZE); the scalar one none
     fe_scratch = (np.empty(forces.SCRATCH_SIZE),) if hasattr(forces, "SCRATCH_SIZE") else ()
 
@@ -81,7 +82,7 @@ def kernel_costs(solver, reps: int = 200) -> dict:
     def rk_pass():
         restore()
         rk_forces_flat(points, rk.rows, cells, x, v, offsets, nodes, dpsi_dX, volume0, *work[:4], work[5], *mats,
-                       dt, hg, bq, bl, force, grad_v, deps)
+                       dt, hg, bq, bl, force, grad_v, deps, rk_work)
 
     def best_of(fn):
         fn()

@@ -29,7 +29,7 @@ from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from fecrk import forces
-from fecrk.forces_rk import FAIL_MESSAGES_RK, build_point_tables, cell_centroids, rk_forces_flat
+from fecrk.forces_rk import RK_WORK_SIZE, FAIL_MESSAGES_RK, build_point_tables, cell_centroids, rk_forces_flat
 from fecrk.rk import build_rk_tables, nodal_spacing
 
 NODE_FE, NODE_COUPLED, NODE_RK = 0, 1, 2
@@ -141,6 +141,7 @@ class RKPointSet:
         self.conversions = 0
         self._grad_v = np.zeros((3, 3))
         self._deps = np.zeros(6)
+        self._rk_work = np.empty(RK_WORK_SIZE)          # batch scratch of the RK loop
         self.trigger_name = o.trigger_variable
         self.trigger_threshold = o.trigger_threshold
         length = self.support * float(np.max(self.node_h)) if md.num_nodes else 0.0
@@ -267,7 +268,7 @@ class RKPointSet:
         dt, hg, bq, bl, _ = ctrl
         res = rk_forces_flat(self.points, self.rows, solver.mesh.cells, solver.x, solver.v, offsets, nodes, dpsi_dX,
                              volume0, *state[:4], state[5], *mats, float(dt), float(hg), float(bq), float(bl),
-                             solver.force, self._grad_v, self._deps)
+                             solver.force, self._grad_v, self._deps, self._rk_work)
         e_int, e_hg, e_bv = fe_result[0] + res[0], fe_result[1] + res[1], fe_result[2] + res[2]
         if res[6] != forces.FAIL_NONE:
             return e_int, e_hg, e_bv, res[3], res[4], res[5], res[6]

@@ -90,7 +90,8 @@ _POW = 113      # mean hourglass power
 _DBV = 114      # bulk-viscosity work increment
 _CERT = 115     # 1 when the Jacobian bound proves the cell uninverted
 _KFAIL = 116    # 1 when the mid-step volume is not positive
-_ROWS = 117
+_DTHG = 117     # the viscous hourglass limit of the stable step alone
+_ROWS = 118
 _BUF = _ROWS * BATCH    # then 6 + 6 doubles: stress and strain increment handed to a material update
 #: Length of the scratch array one kernel call needs (float64)
 SCRATCH_SIZE = _BUF + 12
@@ -134,10 +135,8 @@ def _fmax(a, b):
 
 
 @numba.njit(cache=True)
-def _gather(points, k0, nb, cells, x, v, stress, wave_modulus, volume0, memory, point_part, kinds, params,
-            density, w):
-    """Scalar gather of batch points[k0:k0+nb] into ``w``; True when every point is linear elastic."""
-    all_elastic = True
+def _gather_nodes(points, k0, nb, cells, x, v, w):
+    """Scalar gather of the x and v of the cells of points[k0:k0+nb] into rows _X and _V."""
     step = numba.uint64(BATCH)
     for c in range(nb):
         p = numba.uint64(points[k0 + c])
@@ -151,6 +150,14 @@ def _gather(points, k0, nb, cells, x, v, stress, wave_modulus, volume0, memory, 
             w[row + numba.uint64((_V - _X + 1) * BATCH)] = v[n, numba.uint64(1)]
             w[row + numba.uint64((_V - _X + 2) * BATCH)] = v[n, numba.uint64(2)]
             row += numba.uint64(3 * BATCH)
+
+
+@numba.njit(cache=True)
+def _gather(points, k0, nb, cells, x, v, stress, wave_modulus, volume0, memory, point_part, kinds, params,
+            density, w):
+    """Scalar gather of batch points[k0:k0+nb] into ``w``; True when every point is linear elastic."""
+    all_elastic = True
+    _gather_nodes(points, k0, nb, cells, x, v, w)
     for c in range(nb):
         p = numba.uint64(points[k0 + c])
         for i in range(6):
@@ -394,6 +401,7 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
         qb = bulk_linear * c_dt + bulk_quadratic * length * abs(tr_d) if tr_d < 0.0 else 0.0
         dt_p = length / (qb + np.sqrt(qb * qb + c_dt * c_dt))
         _set(w, _DT, c, dt_p if dt_p < dt_hg else dt_hg)
+        _set(w, _DTHG, c, dt_hg)
         _set(w, _VOL, c, vol)
         _set(w, _DINT, c, d_int)
         _set(w, _POW, c, power)
@@ -540,6 +548,54 @@ def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, v
                 dt_min = dt_p
                 dt_point = p
     return e_int, e_hg, e_bv, dt_min, dt_point, -1, FAIL_NONE
+
+
+@numba.njit(cache=True)
+def hourglass_batch(points, k0, nb, cells, x, v, wave_modulus, cell_volume0, memory, point_part, density, dt,
+                    hg_coefficient, w):
+    """FB viscous hourglass forces of the cells of ``points[k0:k0+nb]`` alone, through the SIMD force phase.
+
+    For RK / coupled points (their stress acts through the RK rows, not the cell): the batch runs
+    :func:`_forces_batch` with zero stress and no strain, so the cell's M holds the hourglass terms
+    only. ``cell_volume0`` (nb,) are the cells' reference volumes. Results stay in ``w``: nodal forces
+    in rows _F, the mean power in _POW, the cell volume in _VOL, the viscous step limit in _DTHG and
+    the new generalised forces in _MEM (not written back here).
+    """
+    _gather_nodes(points, k0, nb, cells, x, v, w)
+    for c in range(nb):
+        p = points[k0 + c]
+        for i in range(6):
+            _set(w, _S + i, c, 0.0)
+        for i in range(13):
+            _set(w, _MEM + i, c, memory[p, i])
+        _set(w, _RHO, c, density[point_part[p]])
+        _set(w, _VOL0, c, cell_volume0[c])
+        _set(w, _MOD, c, wave_modulus[p])
+    _unstrained_rows(w, nb)
+    _forces_batch(w, nb, dt, hg_coefficient, 0.0, 0.0)
+
+
+@numba.njit(cache=True)
+def hourglass_cell_volume(w, lane):
+    """The cell volume :func:`hourglass_batch` found for ``lane`` (m^3); not positive: no hourglass force."""
+    return _get(w, _VOL, lane)
+
+
+@numba.njit(cache=True)
+def hourglass_scatter(w, lane, cells, p, force, memory):
+    """Add lane's hourglass forces of :func:`hourglass_batch` to the nodes of cell ``p`` and keep its new
+    generalised forces in ``memory[p, :12]``; returns (mean hourglass power (W), viscous dt limit (s))."""
+    row = numba.uint64(_F * BATCH + lane)
+    step = numba.uint64(BATCH)
+    for node in range(8):
+        n = cells[p, node]
+        force[n, 0] += w[row]
+        force[n, 1] += w[row + step]
+        force[n, 2] += w[row + numba.uint64(2 * BATCH)]
+        row += numba.uint64(3 * BATCH)
+    for i in range(12):
+        memory[p, i] = _get(w, _MEM + i, lane)
+    return _get(w, _POW, lane), _get(w, _DTHG, lane)
 
 
 @numba.njit(cache=True)

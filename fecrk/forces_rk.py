@@ -73,10 +73,14 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fecrk.fe import velocity_gradient_t, volume_derivatives_t, volume_gradients, walsh_forward_t, walsh_inverse_s
-from fecrk.forces import (FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE, FAIL_VOLUME,  # noqa: F401
-                          hourglass_trapezoid_power, point_time_step, rotate_stress_t)
+from fecrk.fe import volume_gradients
+from fecrk.forces import (BATCH, FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE, FAIL_VOLUME,  # noqa: F401
+                          SCRATCH_SIZE, hourglass_batch, hourglass_cell_volume, hourglass_scatter, point_time_step,
+                          rotate_stress_t)
 from fecrk.materials.dispatch import material_update
+
+#: Scratch of one RK loop call (float64): the FE batch scratch, then 9 rows of BATCH per-point values
+RK_WORK_SIZE = SCRATCH_SIZE + 9 * BATCH
 
 FAIL_RK_JACOBIAN = 4  # det F <= 0 at an RK / coupled point (mid-step or end of step)
 
@@ -262,33 +266,14 @@ def _det_inv_t(f00, f01, f02, f10, f11, f12, f20, f21, f22):
             c02 * r, (f01 * f20 - f00 * f21) * r, (f00 * f11 - f01 * f10) * r)
 
 
-@numba.njit(cache=True)
-def _hourglass_rate(Ak, Bk, L0, L1, L2):
-    """Hourglass velocity q_k = Bv_k - L_c A_k of mode k (a 3-tuple)."""
-    return (Bk[0] - (L0[0] * Ak[0] + L0[1] * Ak[1] + L0[2] * Ak[2]),
-            Bk[1] - (L1[0] * Ak[0] + L1[1] * Ak[1] + L1[2] * Ak[2]),
-            Bk[2] - (L2[0] * Ak[0] + L2[1] * Ak[1] + L2[2] * Ak[2]))
-
-
-@numba.njit(cache=True)
-def _sub_outer(m, h, q, a):
-    """m - h q (x) a for a row-major 9-tuple m."""
-    return (m[0] - h * q[0] * a[0], m[1] - h * q[0] * a[1], m[2] - h * q[0] * a[2],
-            m[3] - h * q[1] * a[0], m[4] - h * q[1] * a[1], m[5] - h * q[1] * a[2],
-            m[6] - h * q[2] * a[0], m[7] - h * q[2] * a[1], m[8] - h * q[2] * a[2])
-
-
-@numba.njit(cache=True)
-def _mul_row(m, i, G):
-    """Row i of the 3x3 row-major 9-tuple m times the 3-tuple G."""
-    return m[3 * i] * G[0] + m[3 * i + 1] * G[1] + m[3 * i + 2] * G[2]
-
-
 @numba.njit(cache=True, error_model="numpy")
 def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, volume0, stress, history,
               wave_modulus, volume, memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic,
-              bulk_linear, force, grad_v, deps):
-    """The RK / coupled point loop over ``points[start:stop]`` (rows ``rows[start:stop]``).
+              bulk_linear, force, grad_v, deps, work):
+    """The RK / coupled point loop over ``points[start:stop]`` (rows ``rows[start:stop]``), in batches of
+    :data:`fecrk.forces.BATCH` points whose hourglass forces go through the FE kernel's SIMD phase.
+
+    ``work`` is scratch of :data:`RK_WORK_SIZE` float64.
 
     Adds each point's internal and hourglass forces into ``force``; leaves the last point's mid-step
     velocity gradient in ``grad_v`` and strain increment in ``deps``. Returns (e_int, e_hourglass,
@@ -300,255 +285,232 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
     e_bv = 0.0
     dt_min = np.inf
     dt_point = -1
-    for j in range(start, stop):
-        p = points[j]
-        k = rows[j]
-        k0 = offsets[k]
-        k1 = offsets[k + 1]
-        v0 = volume0[k]
-        part = point_part[p]
-        rho = density[part]
-        # ---- pass 1: F (end of step) and S = sum v (x) dPsi/dX, one gather of x and v
-        f00 = f01 = f02 = f10 = f11 = f12 = f20 = f21 = f22 = 0.0
-        s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
-        for m in range(k0, k1):
-            I = nodes[m]
-            d0 = dpsi_dX[m, 0]
-            d1 = dpsi_dX[m, 1]
-            d2 = dpsi_dX[m, 2]
-            xi = x[I, 0]
-            f00 += xi * d0
-            f01 += xi * d1
-            f02 += xi * d2
-            xi = x[I, 1]
-            f10 += xi * d0
-            f11 += xi * d1
-            f12 += xi * d2
-            xi = x[I, 2]
-            f20 += xi * d0
-            f21 += xi * d1
-            f22 += xi * d2
-            vi = v[I, 0]
-            s00 += vi * d0
-            s01 += vi * d1
-            s02 += vi * d2
-            vi = v[I, 1]
-            s10 += vi * d0
-            s11 += vi * d1
-            s12 += vi * d2
-            vi = v[I, 2]
-            s20 += vi * d0
-            s21 += vi * d1
-            s22 += vi * d2
-        d_int = 0.0
-        d_bv = 0.0
-        q = 0.0
-        tr_d = 0.0
-        if dt > 0.0:
-            # ---- mid-step: F_mid = F - dt/2 S, L = S F_mid^-1, objective stress update
-            j_mid, a00, a01, a02, a10, a11, a12, a20, a21, a22 = _det_inv_t(
-                f00 - half * s00, f01 - half * s01, f02 - half * s02,
-                f10 - half * s10, f11 - half * s11, f12 - half * s12,
-                f20 - half * s20, f21 - half * s21, f22 - half * s22)
-            if not j_mid > 0.0:
-                return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_RK_JACOBIAN
-            L00 = s00 * a00 + s01 * a10 + s02 * a20
-            L01 = s00 * a01 + s01 * a11 + s02 * a21
-            L02 = s00 * a02 + s01 * a12 + s02 * a22
-            L10 = s10 * a00 + s11 * a10 + s12 * a20
-            L11 = s10 * a01 + s11 * a11 + s12 * a21
-            L12 = s10 * a02 + s11 * a12 + s12 * a22
-            L20 = s20 * a00 + s21 * a10 + s22 * a20
-            L21 = s20 * a01 + s21 * a11 + s22 * a21
-            L22 = s20 * a02 + s21 * a12 + s22 * a22
-            grad_v[0, 0] = L00
-            grad_v[0, 1] = L01
-            grad_v[0, 2] = L02
-            grad_v[1, 0] = L10
-            grad_v[1, 1] = L11
-            grad_v[1, 2] = L12
-            grad_v[2, 0] = L20
-            grad_v[2, 1] = L21
-            grad_v[2, 2] = L22
-            vol_mid = j_mid * v0
-            # fecrk.forces.stress_point_update, unrolled (as the FE loop does)
-            deps[0] = L00 * dt
-            deps[1] = L11 * dt
-            deps[2] = L22 * dt
-            deps[3] = 0.5 * (L01 + L10) * dt
-            deps[4] = 0.5 * (L12 + L21) * dt
-            deps[5] = 0.5 * (L20 + L02) * dt
-            r0, r1, r2, r3, r4, r5 = rotate_stress_t(stress[p, 0], stress[p, 1], stress[p, 2], stress[p, 3],
-                                                     stress[p, 4], stress[p, 5], 0.5 * (L21 - L12) * dt,
-                                                     0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
-            stress[p, 0] = r0
-            stress[p, 1] = r1
-            stress[p, 2] = r2
-            stress[p, 3] = r3
-            stress[p, 4] = r4
-            stress[p, 5] = r5
-            elem_length = vol_mid ** (1.0 / 3.0)
-            modulus = material_update(kinds[part], params[part], stress[p], history[p], deps, dt, elem_length)
-            wave_modulus[p] = modulus
-            e0 = deps[0]
-            e1 = deps[1]
-            e2 = deps[2]
-            t0 = stress[p, 0]
-            t1 = stress[p, 1]
-            de = 0.5 * ((r0 + t0) * e0 + (r1 + t1) * e1 + (r2 + stress[p, 2]) * e2
-                        + 2.0 * ((r3 + stress[p, 3]) * deps[3] + (r4 + stress[p, 4]) * deps[4]
-                                 + (r5 + stress[p, 5]) * deps[5]))
-            tr_d = (e0 + e1 + e2) / dt
-            if not (np.isfinite(modulus) and modulus > 0.0 and np.isfinite(t0 + t1)):
-                return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_MATERIAL
-            if tr_d < 0.0:
-                c = np.sqrt(modulus / rho)
-                rho_mid = rho * v0 / vol_mid                     # current density
-                q = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * c * tr_d)
-            d_int = de * vol_mid
-            d_bv = -0.5 * (memory[p, 12] + q) * tr_d * dt * vol_mid     # trapezoidal, as the FE loop
-            memory[p, 12] = q
-        # ---- end of step: J, F^-1 and P = J V0 (sigma - qI) F^-T
-        jac, a00, a01, a02, a10, a11, a12, a20, a21, a22 = _det_inv_t(f00, f01, f02, f10, f11, f12,
-                                                                      f20, f21, f22)
-        if not jac > 0.0:
-            return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_RK_JACOBIAN
-        vol = jac * v0
-        volume[p] = vol
-        sxx = (stress[p, 0] - q) * vol
-        syy = (stress[p, 1] - q) * vol
-        szz = (stress[p, 2] - q) * vol
-        sxy = stress[p, 3] * vol
-        syz = stress[p, 4] * vol
-        szx = stress[p, 5] * vol
-        P00 = sxx * a00 + sxy * a01 + szx * a02
-        P01 = sxx * a10 + sxy * a11 + szx * a12
-        P02 = sxx * a20 + sxy * a21 + szx * a22
-        P10 = sxy * a00 + syy * a01 + syz * a02
-        P11 = sxy * a10 + syy * a11 + syz * a12
-        P12 = sxy * a20 + syy * a21 + syz * a22
-        P20 = szx * a00 + syz * a01 + szz * a02
-        P21 = szx * a10 + syz * a11 + szz * a12
-        P22 = szx * a20 + syz * a21 + szz * a22
-        # ---- pass 2: scatter f_I = P dPsi_I/dX; time-step sums of g_I = dPsi_I/dX . F^-1
-        g00 = g11 = g22 = g01 = g12 = g02 = 0.0
-        l1 = 0.0
-        for m in range(k0, k1):
-            I = nodes[m]
-            d0 = dpsi_dX[m, 0]
-            d1 = dpsi_dX[m, 1]
-            d2 = dpsi_dX[m, 2]
-            force[I, 0] += P00 * d0 + P01 * d1 + P02 * d2
-            force[I, 1] += P10 * d0 + P11 * d1 + P12 * d2
-            force[I, 2] += P20 * d0 + P21 * d1 + P22 * d2
-            u0 = d0 * a00 + d1 * a10 + d2 * a20
-            u1 = d0 * a01 + d1 * a11 + d2 * a21
-            u2 = d0 * a02 + d1 * a12 + d2 * a22
-            g00 += u0 * u0
-            g11 += u1 * u1
-            g22 += u2 * u2
-            g01 += u0 * u1
-            g12 += u1 * u2
-            g02 += u0 * u2
-            l1 += np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
-        # ---- viscous hourglass control on the cell's vertices, exact cell volume (Walsh form)
-        modulus = wave_modulus[p]
-        c = np.sqrt(modulus / rho)
-        power = 0.0
-        dt_hg = np.inf
-        if hg_coefficient > 0.0:
-            n0 = cells[p, 0]
-            n1 = cells[p, 1]
-            n2 = cells[p, 2]
-            n3 = cells[p, 3]
-            n4 = cells[p, 4]
-            n5 = cells[p, 5]
-            n6 = cells[p, 6]
-            n7 = cells[p, 7]
-            A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(
-                (x[n0, 0], x[n0, 1], x[n0, 2]), (x[n1, 0], x[n1, 1], x[n1, 2]), (x[n2, 0], x[n2, 1], x[n2, 2]),
-                (x[n3, 0], x[n3, 1], x[n3, 2]), (x[n4, 0], x[n4, 1], x[n4, 2]), (x[n5, 0], x[n5, 1], x[n5, 2]),
-                (x[n6, 0], x[n6, 1], x[n6, 2]), (x[n7, 0], x[n7, 1], x[n7, 2]))
-            G1, G2, G3, G4, G5, G6, vol_cell = volume_derivatives_t(A1, A2, A3, A4, A5, A6)
-            if vol_cell > 0.0:
-                B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(
-                    (v[n0, 0], v[n0, 1], v[n0, 2]), (v[n1, 0], v[n1, 1], v[n1, 2]),
-                    (v[n2, 0], v[n2, 1], v[n2, 2]), (v[n3, 0], v[n3, 1], v[n3, 2]),
-                    (v[n4, 0], v[n4, 1], v[n4, 2]), (v[n5, 0], v[n5, 1], v[n5, 2]),
-                    (v[n6, 0], v[n6, 1], v[n6, 2]), (v[n7, 0], v[n7, 1], v[n7, 2]))
-                Lc0, Lc1, Lc2 = velocity_gradient_t(B1, B2, B3, B4, B5, B6, G1, G2, G3, G4, G5, G6, vol_cell)
-                rho_cur = rho * v0 / vol_cell
-                a_h = 0.25 * hg_coefficient * rho_cur * c * vol_cell ** (2.0 / 3.0)
-                h = a_h / vol_cell
-                q4 = _hourglass_rate(A4, B4, Lc0, Lc1, Lc2)
-                q5 = _hourglass_rate(A5, B5, Lc0, Lc1, Lc2)
-                q6 = _hourglass_rate(A6, B6, Lc0, Lc1, Lc2)
-                q7 = _hourglass_rate(A7, B7, Lc0, Lc1, Lc2)
-                power = hourglass_trapezoid_power(
-                    memory, p, (a_h * q4[0], a_h * q4[1], a_h * q4[2]), (a_h * q5[0], a_h * q5[1], a_h * q5[2]),
-                    (a_h * q6[0], a_h * q6[1], a_h * q6[2]), (a_h * q7[0], a_h * q7[1], a_h * q7[2]),
-                    q4, q5, q6, q7)
-                if a_h > 0.0:
-                    dt_hg = rho_cur * vol_cell / (32.0 * a_h)
-                M = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-                M = _sub_outer(M, h, q4, A4)
-                M = _sub_outer(M, h, q5, A5)
-                M = _sub_outer(M, h, q6, A6)
-                M = _sub_outer(M, h, q7, A7)
-                fx = walsh_inverse_s(0.0, _mul_row(M, 0, G1), _mul_row(M, 0, G2), _mul_row(M, 0, G3),
-                                     a_h * q4[0] + _mul_row(M, 0, G4), a_h * q5[0] + _mul_row(M, 0, G5),
-                                     a_h * q6[0] + _mul_row(M, 0, G6), a_h * q7[0])
-                fy = walsh_inverse_s(0.0, _mul_row(M, 1, G1), _mul_row(M, 1, G2), _mul_row(M, 1, G3),
-                                     a_h * q4[1] + _mul_row(M, 1, G4), a_h * q5[1] + _mul_row(M, 1, G5),
-                                     a_h * q6[1] + _mul_row(M, 1, G6), a_h * q7[1])
-                fz = walsh_inverse_s(0.0, _mul_row(M, 2, G1), _mul_row(M, 2, G2), _mul_row(M, 2, G3),
-                                     a_h * q4[2] + _mul_row(M, 2, G4), a_h * q5[2] + _mul_row(M, 2, G5),
-                                     a_h * q6[2] + _mul_row(M, 2, G6), a_h * q7[2])
-                _add3(force, n0, fx[0], fy[0], fz[0])
-                _add3(force, n1, fx[1], fy[1], fz[1])
-                _add3(force, n2, fx[2], fy[2], fz[2])
-                _add3(force, n3, fx[3], fy[3], fz[3])
-                _add3(force, n4, fx[4], fy[4], fz[4])
-                _add3(force, n5, fx[5], fy[5], fz[5])
-                _add3(force, n6, fx[6], fy[6], fz[6])
-                _add3(force, n7, fx[7], fy[7], fz[7])
-        e_int += d_int
-        e_hg += power * dt
-        e_bv += d_bv
-        # ---- stable time step (rk_length of the end-of-step derivatives). Only the smallest step counts:
-        # the exact eigenvalue (arccos and cos) is taken only where a lower bound on the point's step
-        # (from an upper bound on lambda_max) does not rule it out, so dt_min and dt_point are exactly
-        # those of computing it at every point
-        trace = g00 + g11 + g22
-        dt_ref = dt_min * (1.0 + STEP_SLACK)
-        if not (dt_hg >= dt_ref and step_exceeds(
-                np.sqrt(4.0 * trace / (sym3_max_eigenvalue_upper(g00, g11, g22, g01, g12, g02) * (l1 * l1))), c,
-                tr_d, bulk_quadratic, bulk_linear, dt_ref)):
-            lam = sym3_max_eigenvalue(g00, g11, g22, g01, g12, g02)
-            length = 2.0 * np.sqrt(trace / lam) / l1
-            dt_p = min(point_time_step(length, 1.0, modulus, rho, tr_d, bulk_quadratic, bulk_linear), dt_hg)
-            if dt_p < dt_min:
-                dt_min = dt_p
-                dt_point = p
+    w = work[:SCRATCH_SIZE]
+    g_rows = work[SCRATCH_SIZE:]        # per lane: g00 g11 g22 g01 g12 g02 l1 tr_d and the cell's V0
+    for jb in range(start, stop, BATCH):
+        nb = min(BATCH, stop - jb)
+        n_ok = nb
+        fail_point = -1
+        fail_code = FAIL_NONE
+        # ---- per point: rows, stress update, Piola forces (scalar: rows differ in length)
+        for lane in range(nb):
+            j = jb + lane
+            p = points[j]
+            k = rows[j]
+            k0 = offsets[k]
+            k1 = offsets[k + 1]
+            v0 = volume0[k]
+            part = point_part[p]
+            rho = density[part]
+            # ---- pass 1: F (end of step) and S = sum v (x) dPsi/dX, one gather of x and v
+            f00 = f01 = f02 = f10 = f11 = f12 = f20 = f21 = f22 = 0.0
+            s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
+            for m in range(k0, k1):
+                I = nodes[m]
+                d0 = dpsi_dX[m, 0]
+                d1 = dpsi_dX[m, 1]
+                d2 = dpsi_dX[m, 2]
+                xi = x[I, 0]
+                f00 += xi * d0
+                f01 += xi * d1
+                f02 += xi * d2
+                xi = x[I, 1]
+                f10 += xi * d0
+                f11 += xi * d1
+                f12 += xi * d2
+                xi = x[I, 2]
+                f20 += xi * d0
+                f21 += xi * d1
+                f22 += xi * d2
+                vi = v[I, 0]
+                s00 += vi * d0
+                s01 += vi * d1
+                s02 += vi * d2
+                vi = v[I, 1]
+                s10 += vi * d0
+                s11 += vi * d1
+                s12 += vi * d2
+                vi = v[I, 2]
+                s20 += vi * d0
+                s21 += vi * d1
+                s22 += vi * d2
+            d_int = 0.0
+            d_bv = 0.0
+            q = 0.0
+            tr_d = 0.0
+            if dt > 0.0:
+                # ---- mid-step: F_mid = F - dt/2 S, L = S F_mid^-1, objective stress update
+                j_mid, a00, a01, a02, a10, a11, a12, a20, a21, a22 = _det_inv_t(
+                    f00 - half * s00, f01 - half * s01, f02 - half * s02,
+                    f10 - half * s10, f11 - half * s11, f12 - half * s12,
+                    f20 - half * s20, f21 - half * s21, f22 - half * s22)
+                if not j_mid > 0.0:
+                    fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
+                    break
+                L00 = s00 * a00 + s01 * a10 + s02 * a20
+                L01 = s00 * a01 + s01 * a11 + s02 * a21
+                L02 = s00 * a02 + s01 * a12 + s02 * a22
+                L10 = s10 * a00 + s11 * a10 + s12 * a20
+                L11 = s10 * a01 + s11 * a11 + s12 * a21
+                L12 = s10 * a02 + s11 * a12 + s12 * a22
+                L20 = s20 * a00 + s21 * a10 + s22 * a20
+                L21 = s20 * a01 + s21 * a11 + s22 * a21
+                L22 = s20 * a02 + s21 * a12 + s22 * a22
+                grad_v[0, 0] = L00
+                grad_v[0, 1] = L01
+                grad_v[0, 2] = L02
+                grad_v[1, 0] = L10
+                grad_v[1, 1] = L11
+                grad_v[1, 2] = L12
+                grad_v[2, 0] = L20
+                grad_v[2, 1] = L21
+                grad_v[2, 2] = L22
+                vol_mid = j_mid * v0
+                # fecrk.forces.stress_point_update, unrolled (as the FE loop does)
+                deps[0] = L00 * dt
+                deps[1] = L11 * dt
+                deps[2] = L22 * dt
+                deps[3] = 0.5 * (L01 + L10) * dt
+                deps[4] = 0.5 * (L12 + L21) * dt
+                deps[5] = 0.5 * (L20 + L02) * dt
+                r0, r1, r2, r3, r4, r5 = rotate_stress_t(stress[p, 0], stress[p, 1], stress[p, 2], stress[p, 3],
+                                                         stress[p, 4], stress[p, 5], 0.5 * (L21 - L12) * dt,
+                                                         0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
+                stress[p, 0] = r0
+                stress[p, 1] = r1
+                stress[p, 2] = r2
+                stress[p, 3] = r3
+                stress[p, 4] = r4
+                stress[p, 5] = r5
+                elem_length = vol_mid ** (1.0 / 3.0)
+                modulus = material_update(kinds[part], params[part], stress[p], history[p], deps, dt, elem_length)
+                wave_modulus[p] = modulus
+                e0 = deps[0]
+                e1 = deps[1]
+                e2 = deps[2]
+                t0 = stress[p, 0]
+                t1 = stress[p, 1]
+                de = 0.5 * ((r0 + t0) * e0 + (r1 + t1) * e1 + (r2 + stress[p, 2]) * e2
+                            + 2.0 * ((r3 + stress[p, 3]) * deps[3] + (r4 + stress[p, 4]) * deps[4]
+                                     + (r5 + stress[p, 5]) * deps[5]))
+                tr_d = (e0 + e1 + e2) / dt
+                if not (np.isfinite(modulus) and modulus > 0.0 and np.isfinite(t0 + t1)):
+                    fail_point, fail_code, n_ok = p, FAIL_MATERIAL, lane
+                    break
+                if tr_d < 0.0:
+                    c = np.sqrt(modulus / rho)
+                    rho_mid = rho * v0 / vol_mid                     # current density
+                    q = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * c * tr_d)
+                d_int = de * vol_mid
+                d_bv = -0.5 * (memory[p, 12] + q) * tr_d * dt * vol_mid     # trapezoidal, as the FE loop
+                memory[p, 12] = q
+            # ---- end of step: J, F^-1 and P = J V0 (sigma - qI) F^-T
+            jac, a00, a01, a02, a10, a11, a12, a20, a21, a22 = _det_inv_t(f00, f01, f02, f10, f11, f12,
+                                                                          f20, f21, f22)
+            if not jac > 0.0:
+                fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
+                break
+            vol = jac * v0
+            volume[p] = vol
+            sxx = (stress[p, 0] - q) * vol
+            syy = (stress[p, 1] - q) * vol
+            szz = (stress[p, 2] - q) * vol
+            sxy = stress[p, 3] * vol
+            syz = stress[p, 4] * vol
+            szx = stress[p, 5] * vol
+            P00 = sxx * a00 + sxy * a01 + szx * a02
+            P01 = sxx * a10 + sxy * a11 + szx * a12
+            P02 = sxx * a20 + sxy * a21 + szx * a22
+            P10 = sxy * a00 + syy * a01 + syz * a02
+            P11 = sxy * a10 + syy * a11 + syz * a12
+            P12 = sxy * a20 + syy * a21 + syz * a22
+            P20 = szx * a00 + syz * a01 + szz * a02
+            P21 = szx * a10 + syz * a11 + szz * a12
+            P22 = szx * a20 + syz * a21 + szz * a22
+            # ---- pass 2: scatter f_I = P dPsi_I/dX; time-step sums of g_I = dPsi_I/dX . F^-1
+            g00 = g11 = g22 = g01 = g12 = g02 = 0.0
+            l1 = 0.0
+            for m in range(k0, k1):
+                I = nodes[m]
+                d0 = dpsi_dX[m, 0]
+                d1 = dpsi_dX[m, 1]
+                d2 = dpsi_dX[m, 2]
+                force[I, 0] += P00 * d0 + P01 * d1 + P02 * d2
+                force[I, 1] += P10 * d0 + P11 * d1 + P12 * d2
+                force[I, 2] += P20 * d0 + P21 * d1 + P22 * d2
+                u0 = d0 * a00 + d1 * a10 + d2 * a20
+                u1 = d0 * a01 + d1 * a11 + d2 * a21
+                u2 = d0 * a02 + d1 * a12 + d2 * a22
+                g00 += u0 * u0
+                g11 += u1 * u1
+                g22 += u2 * u2
+                g01 += u0 * u1
+                g12 += u1 * u2
+                g02 += u0 * u2
+                l1 += np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+            g_rows[0 * BATCH + lane] = g00
+            g_rows[1 * BATCH + lane] = g11
+            g_rows[2 * BATCH + lane] = g22
+            g_rows[3 * BATCH + lane] = g01
+            g_rows[4 * BATCH + lane] = g12
+            g_rows[5 * BATCH + lane] = g02
+            g_rows[6 * BATCH + lane] = l1
+            g_rows[7 * BATCH + lane] = tr_d
+            g_rows[8 * BATCH + lane] = v0
+            e_int += d_int
+            e_bv += d_bv
+        # ---- viscous hourglass control on the cells' vertices, exact cell volume: the FE kernel's SIMD
+        # force phase with zero stress (the same Walsh-form arithmetic, see fecrk.forces.hourglass_batch)
+        if hg_coefficient > 0.0 and n_ok > 0:
+            hourglass_batch(points, jb, n_ok, cells, x, v, wave_modulus, g_rows[8 * BATCH:9 * BATCH], memory,
+                            point_part, density, dt, hg_coefficient, w)
+        for lane in range(n_ok):
+            p = points[jb + lane]
+            rho = density[point_part[p]]
+            modulus = wave_modulus[p]
+            c = np.sqrt(modulus / rho)
+            power = 0.0
+            dt_hg = np.inf
+            if hg_coefficient > 0.0 and hourglass_cell_volume(w, lane) > 0.0:
+                power, dt_hg = hourglass_scatter(w, lane, cells, p, force, memory)
+            e_hg += power * dt
+            g00 = g_rows[0 * BATCH + lane]
+            g11 = g_rows[1 * BATCH + lane]
+            g22 = g_rows[2 * BATCH + lane]
+            g01 = g_rows[3 * BATCH + lane]
+            g12 = g_rows[4 * BATCH + lane]
+            g02 = g_rows[5 * BATCH + lane]
+            l1 = g_rows[6 * BATCH + lane]
+            tr_d = g_rows[7 * BATCH + lane]
+            # ---- stable time step (rk_length of the end-of-step derivatives). Only the smallest step counts:
+            # the exact eigenvalue (arccos and cos) is taken only where a lower bound on the point's step
+            # (from an upper bound on lambda_max) does not rule it out, so dt_min and dt_point are exactly
+            # those of computing it at every point
+            trace = g00 + g11 + g22
+            dt_ref = dt_min * (1.0 + STEP_SLACK)
+            if not (dt_hg >= dt_ref and step_exceeds(
+                    np.sqrt(4.0 * trace / (sym3_max_eigenvalue_upper(g00, g11, g22, g01, g12, g02) * (l1 * l1))), c,
+                    tr_d, bulk_quadratic, bulk_linear, dt_ref)):
+                lam = sym3_max_eigenvalue(g00, g11, g22, g01, g12, g02)
+                length = 2.0 * np.sqrt(trace / lam) / l1
+                dt_p = min(point_time_step(length, 1.0, modulus, rho, tr_d, bulk_quadratic, bulk_linear), dt_hg)
+                if dt_p < dt_min:
+                    dt_min = dt_p
+                    dt_point = p
+        if fail_code != FAIL_NONE:
+            return e_int, e_hg, e_bv, dt_min, dt_point, fail_point, fail_code
     return e_int, e_hg, e_bv, dt_min, dt_point, -1, FAIL_NONE
-
-
-@numba.njit(cache=True)
-def _add3(f, n, a, b, c):
-    f[n, 0] += a
-    f[n, 1] += b
-    f[n, 2] += c
 
 
 @numba.njit(cache=True)
 def make_rk_scratch(max_row):
     """Scratch for :func:`rk_point` (allocated once per loop/chunk, never per point).
 
-    ``(index (2,) int64, spare (0,), grad_v (3, 3), deps (6,))``: after a call, ``grad_v`` holds the
+    ``(index (2,) int64, work (RK_WORK_SIZE,), grad_v (3, 3), deps (6,))``: after a call, ``grad_v`` holds the
     point's mid-step velocity gradient and ``deps`` its strain increment. The kernel needs no
     per-row storage, so ``max_row`` is accepted for compatibility only.
     """
-    return (np.zeros(2, dtype=np.int64), np.empty(0), np.empty((3, 3)), np.empty(6))
+    return (np.zeros(2, dtype=np.int64), np.empty(RK_WORK_SIZE), np.empty((3, 3)), np.empty(6))
 
 
 @numba.njit(cache=True)
@@ -565,12 +527,12 @@ def rk_point(p, k, geometry, tables, state, materials, controls, scratch, force)
     stress, history, wave_modulus, volume, volume0_points, memory = state
     point_part, kinds, params, density = materials
     dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners = controls
-    index, spare, grad_v, deps = scratch
+    index, work, grad_v, deps = scratch
     index[0] = p
     index[1] = k
     out = _rk_range(index[0:1], index[1:2], 0, 1, cells, x, v, offsets, nodes, dpsi_dX, volume0, stress,
                     history, wave_modulus, volume, memory, point_part, kinds, params, density, float(dt),
-                    float(hg_coefficient), float(bulk_quadratic), float(bulk_linear), force, grad_v, deps)
+                    float(hg_coefficient), float(bulk_quadratic), float(bulk_linear), force, grad_v, deps, work)
     if out[6] != FAIL_NONE:
         return 0.0, 0.0, 0.0, 0.0, out[6]
     return out[0], out[1], out[2], out[3], FAIL_NONE
@@ -603,7 +565,7 @@ def rk_forces_serial(points, rows, geometry, tables, state, materials, controls,
     return _rk_range(points, rows, 0, points.shape[0], cells, x, v, offsets, nodes, dpsi_dX, volume0, stress,
                      history, wave_modulus, volume, memory, point_part, kinds, params, density, float(dt),
                      float(hg_coefficient), float(bulk_quadratic), float(bulk_linear), force,
-                     np.empty((3, 3)), np.empty(6))
+                     np.empty((3, 3)), np.empty(6), np.empty(RK_WORK_SIZE))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -770,8 +732,9 @@ def build_point_tables(cells, X, points, R, rk_tables_for_points):
 @numba.njit(cache=True)
 def rk_forces_flat(points, rows, cells, x, v, offsets, nodes, dpsi_dX, volume0, stress, history, wave_modulus,
                    volume, memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic,
-                   bulk_linear, force, grad_v, deps):
-    """:func:`rk_forces_serial` with flat arguments (fast numba dispatch; see fecrk.forces.fe_forces_flat)."""
+                   bulk_linear, force, grad_v, deps, work):
+    """:func:`rk_forces_serial` with flat arguments (fast numba dispatch; see fecrk.forces.fe_forces_flat)
+    and caller-owned ``work`` (:data:`RK_WORK_SIZE` float64)."""
     return _rk_range(points, rows, 0, points.shape[0], cells, x, v, offsets, nodes, dpsi_dX, volume0, stress,
                      history, wave_modulus, volume, memory, point_part, kinds, params, density, dt,
-                     hg_coefficient, bulk_quadratic, bulk_linear, force, grad_v, deps)
+                     hg_coefficient, bulk_quadratic, bulk_linear, force, grad_v, deps, work)
