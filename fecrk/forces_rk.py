@@ -249,6 +249,9 @@ def rk_length(g, n):
 # and nodal forces by the inverse transform of F_k = M G_k (+ a_h q_k for k >= 4),
 # M = -(a_h / V) sum_k q_k (x) A_k. All of these are algebraic identities of the textbook forms:
 # results agree with them to round-off (tests/test_forces_rk.py has a plain numpy reference).
+# The loop takes BATCH points at a time: rows, stress and Piola forces point by point, then the
+# hourglass forces of the batch's cells in the FE kernel's SIMD force phase with zero stress
+# (:func:`fecrk.forces.hourglass_batch`), then the time step, in point order as before.
 
 
 @numba.njit(cache=True, error_model="numpy")
