@@ -7,7 +7,11 @@ The public API, imported lazily (``import fecrk`` stays cheap; DOLFINx loads on 
 """
 from importlib import import_module
 
+from fecrk import _kernel_cache
+
 __version__ = "0.1.0"
+
+_kernel_cache.refresh()
 
 _EXPORTS = {
     "mesh_data": "fecrk.mesh", "box_mesh": "fecrk.mesh", "MeshData": "fecrk.mesh", "MeshError": "fecrk.mesh",

@@ -67,8 +67,10 @@ def point_time_step(vol, area, modulus, rho, tr_d, bulk_quadratic, bulk_linear):
 # enough for LLVM to inline (a call that returns a tuple stops the vectoriser). The arithmetic is the
 # scalar kernel's, operation for operation, so results are bit-for-bit those of one point at a time.
 
-#: Cells per batch: about 60 KB of scratch, resident in L1/L2
-BATCH = 64
+#: Cells per batch (two AVX2 vectors). Smaller batches keep the scratch (7.5 KB) and the batch's nodes in
+#: L1 between the phases: per cell 142 / 138 / 133 / 124 ns at 64 / 32 / 16 / 8 (one process, alternating;
+#: results are the same bit for bit at any size)
+BATCH = 8
 _X = 0          # 24 rows: x of node I, component i at _X + 3 I + i (end of step)
 _V = 24         # 24 rows: v^{n+1/2}
 _S = 48         # 6 rows: stress (rotated, then updated by the material)

@@ -288,7 +288,7 @@ def test_serial_parallel_agree():
 
 @pytest.mark.parametrize("n, bad_cell", [(3, 13), (5, 100)])
 def test_failures_reported_in_point_order(n, bad_cell):
-    """The first failing point in point order is reported, also in a later SIMD batch (125 cells: 64 + 61)."""
+    """The first failing point in point order is reported, also in a later SIMD batch (125 cells: 15 x 8 + 5)."""
     X, cells = box(n, 0.01)
     x = X.copy()
     x[cells[bad_cell, 6]] = x[cells[bad_cell, 0]] - 0.002     # invert the cell (and neighbours through node 6)
