@@ -438,7 +438,9 @@ def _dot3(a, b, d, G):
 
 @numba.njit(cache=True)
 def _trapezoid_rows(w, c, j, Hk, qk, power):
-    """:func:`hourglass_trapezoid_power` for mode rows _MEM + j..j+2 of the batch: returns the running power."""
+    """Mean hourglass power of mode rows _MEM + j..j+2, ``(H^old + H^new) . q / 2`` added to ``power`` (W);
+    stores H^new. H^old acted during the step just taken with the velocities q now measured, so the pair
+    is the trapezoidal work of the hourglass forces (exact in the central-difference energy balance)."""
     r0 = numba.uint64((_MEM + j) * BATCH + c)
     r1 = r0 + numba.uint64(BATCH)
     r2 = r1 + numba.uint64(BATCH)
@@ -606,21 +608,6 @@ def _hourglass_rate(Ak, Bk, L0, L1, L2):
     return (Bk[0] - (L0[0] * Ak[0] + L0[1] * Ak[1] + L0[2] * Ak[2]),
             Bk[1] - (L1[0] * Ak[0] + L1[1] * Ak[1] + L1[2] * Ak[2]),
             Bk[2] - (L2[0] * Ak[0] + L2[1] * Ak[1] + L2[2] * Ak[2]))
-
-
-@numba.njit(cache=True)
-def hourglass_trapezoid_power(memory, p, H4, H5, H6, H7, q4, q5, q6, q7):
-    """Mean hourglass power over the step, ``(H^old + H^new) . q / 2`` (W); stores H^new in memory[p].
-
-    H^old acted during the step just taken with the velocities q now measured, so the pair is the
-    trapezoidal work of the hourglass forces (exact in the central-difference energy balance).
-    """
-    power = 0.0
-    for j, (Hk, qk) in enumerate(((H4, q4), (H5, q5), (H6, q6), (H7, q7))):
-        for i in range(3):
-            power += 0.5 * (memory[p, 3 * j + i] + Hk[i]) * qk[i]
-            memory[p, 3 * j + i] = Hk[i]
-    return power
 
 
 @numba.njit(cache=True, error_model="numpy")

@@ -391,3 +391,15 @@ def test_elastic_fast_path_equals_material_dispatch():
     assert np.array_equal(results[0][0][elastic], results[1][0][elastic])     # stress, bit for bit
     assert np.array_equal(results[0][2][elastic], results[1][2][elastic])     # wave modulus
     assert not np.array_equal(results[0][0][10], results[1][0][10])          # point 10 did change model
+
+
+def test_walsh_inverse_is_the_transpose_of_the_forward_transform():
+    """f . A(x) = (inverse F) . x for any nodal x and transform-space F: the force transform is exact."""
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal(8)
+    F = rng.standard_normal(8)
+    A = np.array(fe.walsh_forward_s(*x))
+    f = np.array(fe.walsh_inverse_s(*F))
+    assert abs(F @ A - f @ x) < 1e-12 * np.abs(F).sum() * np.abs(x).sum()
+    # and the inverse of the forward transform is 8 x identity (Lambda_k orthogonal with norm 8)
+    assert np.allclose(np.array(fe.walsh_inverse_s(*A)), 8.0 * x, rtol=0, atol=1e-12)
