@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from fecrk.fe import (_comb_t, _dot_t, _face_area2, _grad_row, cbrt_s, cross_t, distortion_row_t, inverse_butterfly_t,
-                      min_corner_jacobian_t, walsh_forward_t)
+                      min_corner_jacobian_t, volume_derivatives_i, walsh_forward_t)
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.dispatch import material_update
 
@@ -344,56 +344,9 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
         m21 = m12
         m02 = s5
         m20 = m02
-        # hourglass (a_h = 0 switches it off): rates q_k = Bv_k - (grad v) A_k at the end-of-step geometry
-        inv = 1.0 / vol
-        L0 = (_grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 0, inv),
-              _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 1, inv),
-              _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 2, inv))
-        L1 = (_grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 0, inv),
-              _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 1, inv),
-              _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 2, inv))
-        L2 = (_grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 0, inv),
-              _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 1, inv),
-              _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 2, inv))
-        rho_cur = rho * v0 / vol if v0 > 0.0 else rho
-        vol_length = cbrt_s(vol)
-        a_h = 0.25 * hg_coefficient * rho_cur * c_wave * (vol_length * vol_length)
-        h = a_h / vol
-        q4 = _hourglass_rate(A4, B4, L0, L1, L2)
-        q5 = _hourglass_rate(A5, B5, L0, L1, L2)
-        q6 = _hourglass_rate(A6, B6, L0, L1, L2)
-        q7 = _hourglass_rate(A7, B7, L0, L1, L2)
-        H4 = (a_h * q4[0], a_h * q4[1], a_h * q4[2])
-        H5 = (a_h * q5[0], a_h * q5[1], a_h * q5[2])
-        H6 = (a_h * q6[0], a_h * q6[1], a_h * q6[2])
-        H7 = (a_h * q7[0], a_h * q7[1], a_h * q7[2])
-        power = _trapezoid_rows(w, c, 0, H4, q4, 0.0)
-        power = _trapezoid_rows(w, c, 3, H5, q5, power)
-        power = _trapezoid_rows(w, c, 6, H6, q6, power)
-        power = _trapezoid_rows(w, c, 9, H7, q7, power)
-        dt_hg = rho_cur * vol / (32.0 * a_h) if a_h > 0.0 else np.inf
-        # M -= h q_k (x) A_k (one row at a time: a 9-tuple helper would not be inlined)
-        m00, m01, m02 = _m_row(m00, m01, m02, h, q4[0], A4)
-        m10, m11, m12 = _m_row(m10, m11, m12, h, q4[1], A4)
-        m20, m21, m22 = _m_row(m20, m21, m22, h, q4[2], A4)
-        m00, m01, m02 = _m_row(m00, m01, m02, h, q5[0], A5)
-        m10, m11, m12 = _m_row(m10, m11, m12, h, q5[1], A5)
-        m20, m21, m22 = _m_row(m20, m21, m22, h, q5[2], A5)
-        m00, m01, m02 = _m_row(m00, m01, m02, h, q6[0], A6)
-        m10, m11, m12 = _m_row(m10, m11, m12, h, q6[1], A6)
-        m20, m21, m22 = _m_row(m20, m21, m22, h, q6[2], A6)
-        m00, m01, m02 = _m_row(m00, m01, m02, h, q7[0], A7)
-        m10, m11, m12 = _m_row(m10, m11, m12, h, q7[1], A7)
-        m20, m21, m22 = _m_row(m20, m21, m22, h, q7[2], A7)
-        _nodal_rows(w, c, _dot3(m00, m01, m02, G1), _dot3(m00, m01, m02, G2), _dot3(m00, m01, m02, G3),
-                    H4[0] + _dot3(m00, m01, m02, G4), H5[0] + _dot3(m00, m01, m02, G5),
-                    H6[0] + _dot3(m00, m01, m02, G6), H7[0], 0)
-        _nodal_rows(w, c, _dot3(m10, m11, m12, G1), _dot3(m10, m11, m12, G2), _dot3(m10, m11, m12, G3),
-                    H4[1] + _dot3(m10, m11, m12, G4), H5[1] + _dot3(m10, m11, m12, G5),
-                    H6[1] + _dot3(m10, m11, m12, G6), H7[1], 1)
-        _nodal_rows(w, c, _dot3(m20, m21, m22, G1), _dot3(m20, m21, m22, G2), _dot3(m20, m21, m22, G3),
-                    H4[2] + _dot3(m20, m21, m22, G4), H5[2] + _dot3(m20, m21, m22, G5),
-                    H6[2] + _dot3(m20, m21, m22, G6), H7[2], 2)
+        power, dt_hg = _hourglass_nodal(w, c, (A1, A2, A3, A4, A5, A6, A7), (B1, B2, B3, B4, B5, B6, B7),
+                                        (G1, G2, G3, G4, G5, G6), vol, rho, v0, c_wave, hg_coefficient,
+                                        (m00, m01, m02, m10, m11, m12, m20, m21, m22))
         # stable step: L = V / A_max (fecrk.fe.max_face_area_t, written out)
         a = _fmax(_face_area2(A2, A6, A3, A5, -1.0), _face_area2(A2, A6, A3, A5, 1.0))
         a = _fmax(a, _fmax(_face_area2(A3, A4, A1, A6, -1.0), _face_area2(A3, A4, A1, A6, 1.0)))
@@ -408,6 +361,98 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
         _set(w, _DINT, c, d_int)
         _set(w, _POW, c, power)
         _set(w, _DBV, c, d_bv)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def hourglass_forces_batch(w, nb, hg_coefficient):
+    """SIMD: the FB viscous hourglass forces alone of the cells in rows _X, _V (an RK point's cell: its
+    stress acts through the RK row). Rows _F get the nodal forces, _MEM the new generalised forces, _VOL
+    the cell volume, _POW the mean power and _DTHG the viscous step limit. The arithmetic of
+    :func:`_forces_batch` with zero stress, so the same results bit for bit."""
+    for c in range(nb):
+        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(
+            _ld3(w, _X, c), _ld3(w, _X + 3, c), _ld3(w, _X + 6, c), _ld3(w, _X + 9, c),
+            _ld3(w, _X + 12, c), _ld3(w, _X + 15, c), _ld3(w, _X + 18, c), _ld3(w, _X + 21, c))
+        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(
+            _ld3(w, _V, c), _ld3(w, _V + 3, c), _ld3(w, _V + 6, c), _ld3(w, _V + 9, c),
+            _ld3(w, _V + 12, c), _ld3(w, _V + 15, c), _ld3(w, _V + 18, c), _ld3(w, _V + 21, c))
+        G1, G2, G3, G4, G5, G6, vol = volume_derivatives_i(A1, A2, A3, A4, A5, A6)
+        rho = _get(w, _RHO, c)
+        c_wave = np.sqrt(_get(w, _MOD, c) / rho)
+        power, dt_hg = _hourglass_nodal(w, c, (A1, A2, A3, A4, A5, A6, A7), (B1, B2, B3, B4, B5, B6, B7),
+                                        (G1, G2, G3, G4, G5, G6), vol, rho, _get(w, _VOL0, c), c_wave, hg_coefficient,
+                                        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        _set(w, _VOL, c, vol)
+        _set(w, _POW, c, power)
+        _set(w, _DTHG, c, dt_hg)
+
+
+@numba.njit(cache=True, inline="always")
+def _hourglass_nodal(w, c, A, B, G, vol, rho, v0, c_wave, hg_coefficient, M):
+    """FB viscous hourglass forces of cell lane ``c`` and its nodal forces, the inverse transform of
+    F_k = M G_k (+ a_h q_k for k >= 4) with M = (the given M) - (a_h / V) sum_k q_k (x) A_k, into rows _F.
+
+    The given M is sigma - qI for an FE point and zero for an RK point's cell (hourglass alone). Keeps
+    the new generalised forces in rows _MEM; returns (mean hourglass power (W), viscous dt limit (s)).
+    ``A`` = (A1..A7), ``B`` = (B1..B7) are the Walsh transforms of the positions and velocities, ``G`` =
+    (G1..G6) = dV/dA_k, ``M`` a row-major 9-tuple. Inlined by numba into the SIMD batch loops (a plain
+    call would stop the vectoriser; more than 30 arguments would stop numba's inliner).
+    """
+    A1, A2, A3, A4, A5, A6, A7 = A
+    B1, B2, B3, B4, B5, B6, B7 = B
+    G1, G2, G3, G4, G5, G6 = G
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = M
+    # hourglass (a_h = 0 switches it off): rates q_k = Bv_k - (grad v) A_k at the end-of-step geometry
+    inv = 1.0 / vol
+    L0 = (_grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 0, inv),
+          _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 1, inv),
+          _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 2, inv))
+    L1 = (_grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 0, inv),
+          _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 1, inv),
+          _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 2, inv))
+    L2 = (_grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 0, inv),
+          _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 1, inv),
+          _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 2, inv))
+    rho_cur = rho * v0 / vol if v0 > 0.0 else rho
+    vol_length = cbrt_s(vol)
+    a_h = 0.25 * hg_coefficient * rho_cur * c_wave * (vol_length * vol_length)
+    h = a_h / vol
+    q4 = _hourglass_rate(A4, B4, L0, L1, L2)
+    q5 = _hourglass_rate(A5, B5, L0, L1, L2)
+    q6 = _hourglass_rate(A6, B6, L0, L1, L2)
+    q7 = _hourglass_rate(A7, B7, L0, L1, L2)
+    H4 = (a_h * q4[0], a_h * q4[1], a_h * q4[2])
+    H5 = (a_h * q5[0], a_h * q5[1], a_h * q5[2])
+    H6 = (a_h * q6[0], a_h * q6[1], a_h * q6[2])
+    H7 = (a_h * q7[0], a_h * q7[1], a_h * q7[2])
+    power = _trapezoid_rows(w, c, 0, H4, q4, 0.0)
+    power = _trapezoid_rows(w, c, 3, H5, q5, power)
+    power = _trapezoid_rows(w, c, 6, H6, q6, power)
+    power = _trapezoid_rows(w, c, 9, H7, q7, power)
+    dt_hg = rho_cur * vol / (32.0 * a_h) if a_h > 0.0 else np.inf
+    # M -= h q_k (x) A_k (one row at a time: a 9-tuple helper would not be inlined)
+    m00, m01, m02 = _m_row(m00, m01, m02, h, q4[0], A4)
+    m10, m11, m12 = _m_row(m10, m11, m12, h, q4[1], A4)
+    m20, m21, m22 = _m_row(m20, m21, m22, h, q4[2], A4)
+    m00, m01, m02 = _m_row(m00, m01, m02, h, q5[0], A5)
+    m10, m11, m12 = _m_row(m10, m11, m12, h, q5[1], A5)
+    m20, m21, m22 = _m_row(m20, m21, m22, h, q5[2], A5)
+    m00, m01, m02 = _m_row(m00, m01, m02, h, q6[0], A6)
+    m10, m11, m12 = _m_row(m10, m11, m12, h, q6[1], A6)
+    m20, m21, m22 = _m_row(m20, m21, m22, h, q6[2], A6)
+    m00, m01, m02 = _m_row(m00, m01, m02, h, q7[0], A7)
+    m10, m11, m12 = _m_row(m10, m11, m12, h, q7[1], A7)
+    m20, m21, m22 = _m_row(m20, m21, m22, h, q7[2], A7)
+    _nodal_rows(w, c, _dot3(m00, m01, m02, G1), _dot3(m00, m01, m02, G2), _dot3(m00, m01, m02, G3),
+                H4[0] + _dot3(m00, m01, m02, G4), H5[0] + _dot3(m00, m01, m02, G5),
+                H6[0] + _dot3(m00, m01, m02, G6), H7[0], 0)
+    _nodal_rows(w, c, _dot3(m10, m11, m12, G1), _dot3(m10, m11, m12, G2), _dot3(m10, m11, m12, G3),
+                H4[1] + _dot3(m10, m11, m12, G4), H5[1] + _dot3(m10, m11, m12, G5),
+                H6[1] + _dot3(m10, m11, m12, G6), H7[1], 1)
+    _nodal_rows(w, c, _dot3(m20, m21, m22, G1), _dot3(m20, m21, m22, G2), _dot3(m20, m21, m22, G3),
+                H4[2] + _dot3(m20, m21, m22, G4), H5[2] + _dot3(m20, m21, m22, G5),
+                H6[2] + _dot3(m20, m21, m22, G6), H7[2], 2)
+    return power, dt_hg
 
 
 @numba.njit(cache=True)
@@ -555,28 +600,25 @@ def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, v
 
 
 @numba.njit(cache=True)
-def hourglass_batch(points, k0, nb, cells, x, v, wave_modulus, cell_volume0, memory, point_part, density, dt,
+def hourglass_batch(points, k0, nb, cells, x, v, wave_modulus, cell_volume0, memory, point_part, density,
                     hg_coefficient, w):
-    """FB viscous hourglass forces of the cells of ``points[k0:k0+nb]`` alone, through the SIMD force phase.
+    """FB viscous hourglass forces of the cells of ``points[k0:k0+nb]`` alone, in SIMD.
 
-    For RK / coupled points (their stress acts through the RK rows, not the cell): the batch runs
-    :func:`_forces_batch` with zero stress and no strain, so the cell's M holds the hourglass terms
-    only. ``cell_volume0`` (nb,) are the cells' reference volumes. Results stay in ``w``: nodal forces
+    For RK / coupled points (their stress acts through the RK rows, not the cell): a gather, then
+    :func:`hourglass_forces_batch`, the hourglass part of :func:`_forces_batch`. ``cell_volume0`` (nb,)
+    are the cells' reference volumes. Results stay in ``w``: nodal forces
     in rows _F, the mean power in _POW, the cell volume in _VOL, the viscous step limit in _DTHG and
     the new generalised forces in _MEM (not written back here).
     """
     _gather_nodes(points, k0, nb, cells, x, v, w)
     for c in range(nb):
         p = points[k0 + c]
-        for i in range(6):
-            _set(w, _S + i, c, 0.0)
-        for i in range(13):
+        for i in range(12):
             _set(w, _MEM + i, c, memory[p, i])
         _set(w, _RHO, c, density[point_part[p]])
         _set(w, _VOL0, c, cell_volume0[c])
         _set(w, _MOD, c, wave_modulus[p])
-    _unstrained_rows(w, nb)
-    _forces_batch(w, nb, dt, hg_coefficient, 0.0, 0.0)
+    hourglass_forces_batch(w, nb, hg_coefficient)
 
 
 @numba.njit(cache=True)

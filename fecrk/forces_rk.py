@@ -65,22 +65,36 @@ Choices the paper leaves open (the "why"s):
   ``grad_v`` and ``deps`` to single-point callers.
 
 Kernels take the tuples of :mod:`fecrk.forces`: ``geometry = (cells, x, v)``,
-``state = (stress, history, wave_modulus, volume, volume0, memory)`` (see :mod:`fecrk.forces`), ``materials = (point_part, kinds, params,
-density)``, ``controls = (dt, hourglass_coefficient, bulk_quadratic, bulk_linear, check_corners)``.
+``state = (stress, history, wave_modulus, volume, volume0, memory)`` (see :mod:`fecrk.forces`),
+``materials = (point_part, kinds, params, density)``, ``controls = (dt, hourglass_coefficient, bulk_quadratic, bulk_linear, check_corners)``.
 """
 from __future__ import annotations
 
 import numba
 import numpy as np
 
-from fecrk.fe import volume_gradients
-from fecrk.forces import (BATCH, FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE, FAIL_VOLUME,  # noqa: F401
-                          SCRATCH_SIZE, hourglass_batch, hourglass_cell_volume, hourglass_scatter, point_time_step,
+from fecrk.fe import cbrt_s, volume_gradients
+from fecrk.forces import (_DBV, _DINT, _E, _F, _KFAIL, _LAM, _LEN, _MEM, _MOD, _MU, _RHO, _S, _SR, _V,  # noqa: F401
+                          _VMID, _VOL, _VOL0, _X, BATCH, FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE,
+                          FAIL_VOLUME, SCRATCH_SIZE, _cayley_t, _elastic_batch, _get, _ld3, _materials_batch,
+                          _q_times_s_t, _set, _st3, _t_times_qt_t, _unstrained_rows, hourglass_batch,
+                          hourglass_cell_volume, hourglass_forces_batch, hourglass_scatter, point_time_step,
                           rotate_stress_t)
+from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.dispatch import material_update
 
-#: Scratch of one RK loop call (float64): the FE batch scratch, then 9 rows of BATCH per-point values
-RK_WORK_SIZE = SCRATCH_SIZE + 9 * BATCH
+# Rows of the RK work array past the FE batch scratch (rows of BATCH doubles, as in fecrk.forces); the
+# 8-node batch path also uses the FE rows _X, _V (row entries' x and v), _S ... _F, _VOL, _KFAIL
+_RK0 = -(-SCRATCH_SIZE // BATCH)
+_D = _RK0           # 24 rows: dPsi/dX of row entry m, component i at _D + 3 m + i
+_FF = _D + 24       # 9 rows: end-of-step F (row major)
+_LG = _FF + 9       # 9 rows: mid-step velocity gradient L (row major)
+_JAC = _LG + 9      # end-of-step det F
+_G = _JAC + 1       # 9 rows: time-step sums g00 g11 g22 g01 g12 g02, l1, tr_d, and the cell's V0
+#: Scratch of one RK loop call (float64)
+RK_WORK_SIZE = (_G + 9) * BATCH
+#: Row length of the SIMD batch path (the trilinear-like rows of s <= 1.5 on regular grids)
+ROW8 = 8
 
 FAIL_RK_JACOBIAN = 4  # det F <= 0 at an RK / coupled point (mid-step or end of step)
 
@@ -269,14 +283,261 @@ def _det_inv_t(f00, f01, f02, f10, f11, f12, f20, f21, f22):
             c02 * r, (f01 * f20 - f00 * f21) * r, (f00 * f11 - f01 * f10) * r)
 
 
+# ---- 8-node rows in SIMD batches ----------------------------------------------------------------
+#
+# A batch whose rows all have 8 entries (every RK and coupled point on a regular grid at s <= 1.5,
+# the common case of the coupled method) runs as the FE cells do: a scalar gather of the row nodes,
+# the arithmetic in two loops LLVM vectorises across points (the rules of fecrk.forces), scalar
+# material calls and scatters. Operation for operation it is the scalar loop's arithmetic, so results
+# are the same bit for bit (tests/test_forces_rk.py compares the two paths).
+
+@numba.njit(cache=True)
+def _rows8_batch(offsets, rows, jb, nb):
+    """True when every row of the batch ``rows[jb:jb+nb]`` has :data:`ROW8` entries."""
+    for lane in range(nb):
+        k = rows[jb + lane]
+        if offsets[k + 1] - offsets[k] != ROW8:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _rows_are_cells(points, rows, jb, nb, offsets, nodes, cells):
+    """True when every row of the batch lists its cell's vertices in the cell's order."""
+    for lane in range(nb):
+        p = points[jb + lane]
+        k0 = offsets[rows[jb + lane]]
+        for m in range(ROW8):
+            if nodes[k0 + m] != cells[p, m]:
+                return False
+    return True
+
+
+@numba.njit(cache=True)
+def _rows8_gather(points, rows, jb, nb, offsets, nodes, dpsi_dX, volume0, x, v, stress, wave_modulus, memory,
+                  point_part, kinds, params, density, w):
+    """Scalar gather of an 8-node batch into ``w``; True when every point is linear elastic."""
+    all_elastic = True
+    for c in range(nb):
+        p = points[jb + c]
+        k = rows[jb + c]
+        k0 = offsets[k]
+        for m in range(ROW8):
+            node = nodes[k0 + m]
+            for i in range(3):
+                _set(w, _X + 3 * m + i, c, x[node, i])
+                _set(w, _V + 3 * m + i, c, v[node, i])
+                _set(w, _D + 3 * m + i, c, dpsi_dX[k0 + m, i])
+        for i in range(6):
+            _set(w, _S + i, c, stress[p, i])
+        _set(w, _MEM + 12, c, memory[p, 12])
+        part = point_part[p]
+        _set(w, _RHO, c, density[part])
+        _set(w, _VOL0, c, volume0[k])
+        _set(w, _G + 8, c, volume0[k])
+        _set(w, _MOD, c, wave_modulus[p])
+        _set(w, _KFAIL, c, 0.0)
+        if kinds[part] == KIND_ELASTIC:
+            _set(w, _LAM, c, params[part, 0])
+            _set(w, _MU, c, params[part, 1])
+        else:
+            all_elastic = False
+    return all_elastic
+
+
+@numba.njit(cache=True, inline="always")
+def _pass1_entry(w, c, m, f, s):
+    """Row entry m of pass 1: F += x_m (x) dPsi_m/dX, S += v_m (x) dPsi_m/dX (9-tuples, row major).
+
+    Inlined by numba (``inline="always"``), so the batch loop stays one straight-line body for LLVM."""
+    d0, d1, d2 = _ld3(w, _D + 3 * m, c)
+    x0, x1, x2 = _ld3(w, _X + 3 * m, c)
+    v0, v1, v2 = _ld3(w, _V + 3 * m, c)
+    return ((f[0] + x0 * d0, f[1] + x0 * d1, f[2] + x0 * d2, f[3] + x1 * d0, f[4] + x1 * d1, f[5] + x1 * d2,
+             f[6] + x2 * d0, f[7] + x2 * d1, f[8] + x2 * d2),
+            (s[0] + v0 * d0, s[1] + v0 * d1, s[2] + v0 * d2, s[3] + v1 * d0, s[4] + v1 * d1, s[5] + v1 * d2,
+             s[6] + v2 * d0, s[7] + v2 * d1, s[8] + v2 * d2))
+
+
+@numba.njit(cache=True, inline="always")
+def _pass2_entry(w, c, m, P, a, g):
+    """Row entry m of pass 2: its force P dPsi_m/dX into rows _F, and u = dPsi_m/dX . F^-1 added to the
+    time-step sums ``g = (g00, g11, g22, g01, g12, g02, l1)``."""
+    d0, d1, d2 = _ld3(w, _D + 3 * m, c)
+    _st3(w, _F + 3 * m, c, P[0] * d0 + P[1] * d1 + P[2] * d2, P[3] * d0 + P[4] * d1 + P[5] * d2,
+         P[6] * d0 + P[7] * d1 + P[8] * d2)
+    u0 = d0 * a[0] + d1 * a[3] + d2 * a[6]
+    u1 = d0 * a[1] + d1 * a[4] + d2 * a[7]
+    u2 = d0 * a[2] + d1 * a[5] + d2 * a[8]
+    return (g[0] + u0 * u0, g[1] + u1 * u1, g[2] + u2 * u2, g[3] + u0 * u1, g[4] + u1 * u2, g[5] + u0 * u2,
+            g[6] + np.sqrt(u0 * u0 + u1 * u1 + u2 * u2))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _rows8_kinematics(w, nb, dt):
+    """SIMD: end-of-step F and S = sum v (x) dPsi/dX, F_mid = F - dt/2 S, L = S F_mid^-1, strain increment,
+    Hughes-Winget rotation, mid-step volume J_mid V0 and length (pass 1 of the scalar loop)."""
+    half = 0.5 * dt
+    for c in range(nb):
+        # the 8 entries written out (an inner loop would stop the vectoriser); the sums run in the scalar
+        # loop's order, so the results are its own
+        acc = _pass1_entry(w, c, 0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                           (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        acc = _pass1_entry(w, c, 1, acc[0], acc[1])
+        acc = _pass1_entry(w, c, 2, acc[0], acc[1])
+        acc = _pass1_entry(w, c, 3, acc[0], acc[1])
+        acc = _pass1_entry(w, c, 4, acc[0], acc[1])
+        acc = _pass1_entry(w, c, 5, acc[0], acc[1])
+        acc = _pass1_entry(w, c, 6, acc[0], acc[1])
+        acc = _pass1_entry(w, c, 7, acc[0], acc[1])
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = acc[0]
+        s00, s01, s02, s10, s11, s12, s20, s21, s22 = acc[1]
+        _st3(w, _FF, c, f00, f01, f02)
+        _st3(w, _FF + 3, c, f10, f11, f12)
+        _st3(w, _FF + 6, c, f20, f21, f22)
+        # F_mid^-1 by the adjugate (_det_inv_t, branch free: zeros when J_mid <= 0, a flagged point)
+        m00 = f00 - half * s00
+        m01 = f01 - half * s01
+        m02 = f02 - half * s02
+        m10 = f10 - half * s10
+        m11 = f11 - half * s11
+        m12 = f12 - half * s12
+        m20 = f20 - half * s20
+        m21 = f21 - half * s21
+        m22 = f22 - half * s22
+        c00 = m11 * m22 - m12 * m21
+        c01 = m12 * m20 - m10 * m22
+        c02 = m10 * m21 - m11 * m20
+        j_mid = m00 * c00 + m01 * c01 + m02 * c02
+        r = 1.0 / j_mid if j_mid > 0.0 else 0.0
+        a00 = c00 * r
+        a01 = (m02 * m21 - m01 * m22) * r
+        a02 = (m01 * m12 - m02 * m11) * r
+        a10 = c01 * r
+        a11 = (m00 * m22 - m02 * m20) * r
+        a12 = (m02 * m10 - m00 * m12) * r
+        a20 = c02 * r
+        a21 = (m01 * m20 - m00 * m21) * r
+        a22 = (m00 * m11 - m01 * m10) * r
+        L00 = s00 * a00 + s01 * a10 + s02 * a20
+        L01 = s00 * a01 + s01 * a11 + s02 * a21
+        L02 = s00 * a02 + s01 * a12 + s02 * a22
+        L10 = s10 * a00 + s11 * a10 + s12 * a20
+        L11 = s10 * a01 + s11 * a11 + s12 * a21
+        L12 = s10 * a02 + s11 * a12 + s12 * a22
+        L20 = s20 * a00 + s21 * a10 + s22 * a20
+        L21 = s20 * a01 + s21 * a11 + s22 * a21
+        L22 = s20 * a02 + s21 * a12 + s22 * a22
+        _st3(w, _LG, c, L00, L01, L02)
+        _st3(w, _LG + 3, c, L10, L11, L12)
+        _st3(w, _LG + 6, c, L20, L21, L22)
+        _st3(w, _E, c, L00 * dt, L11 * dt, L22 * dt)
+        _st3(w, _E + 3, c, 0.5 * (L01 + L10) * dt, 0.5 * (L12 + L21) * dt, 0.5 * (L20 + L02) * dt)
+        q = _cayley_t(0.5 * (L21 - L12) * dt, 0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
+        t00, t11, t22 = _ld3(w, _S, c)
+        t01, t12, t20 = _ld3(w, _S + 3, c)
+        rot = _t_times_qt_t(_q_times_s_t(q, t00, t11, t22, t01, t12, t20), q)
+        _st3(w, _S, c, rot[0], rot[1], rot[2])
+        _st3(w, _S + 3, c, rot[3], rot[4], rot[5])
+        _st3(w, _SR, c, rot[0], rot[1], rot[2])
+        _st3(w, _SR + 3, c, rot[3], rot[4], rot[5])
+        vol_mid = j_mid * _get(w, _VOL0, c)
+        _set(w, _VMID, c, vol_mid)
+        _set(w, _LEN, c, cbrt_s(vol_mid))
+        _set(w, _KFAIL, c, 0.0 if j_mid > 0.0 else 1.0)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _rows8_forces(w, nb, dt, bulk_quadratic, bulk_linear):
+    """SIMD: work and bulk viscosity, end-of-step J and F^-1, P = J V0 (sigma - qI) F^-T, the row forces
+    P dPsi/dX into rows _F and the time-step sums of g = dPsi/dX . F^-1 (pass 2 of the scalar loop)."""
+    strained = dt > 0.0
+    dt_divisor = dt if strained else 1.0      # the first call (dt = 0) runs on neutral rows: tr_d = 0
+    for c in range(nb):
+        rho = _get(w, _RHO, c)
+        v0 = _get(w, _VOL0, c)
+        modulus = _get(w, _MOD, c)
+        s0, s1, s2 = _ld3(w, _S, c)
+        s3, s4, s5 = _ld3(w, _S + 3, c)
+        r0, r1, r2 = _ld3(w, _SR, c)
+        r3, r4, r5 = _ld3(w, _SR + 3, c)
+        e0, e1, e2 = _ld3(w, _E, c)
+        e3, e4, e5 = _ld3(w, _E + 3, c)
+        vol_mid = _get(w, _VMID, c)
+        elem_length = _get(w, _LEN, c)
+        de = 0.5 * ((r0 + s0) * e0 + (r1 + s1) * e1 + (r2 + s2) * e2
+                    + 2.0 * ((r3 + s3) * e3 + (r4 + s4) * e4 + (r5 + s5) * e5))
+        tr_d = (e0 + e1 + e2) / dt_divisor
+        cq = np.sqrt(modulus / rho)
+        rho_mid = rho * v0 / vol_mid
+        q_comp = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * cq * tr_d)
+        q = q_comp if tr_d < 0.0 else 0.0
+        q_old = _get(w, _MEM + 12, c)
+        _set(w, _DINT, c, de * vol_mid)
+        _set(w, _DBV, c, -0.5 * (q_old + q) * tr_d * dt * vol_mid)
+        _set(w, _MEM + 12, c, q if strained else q_old)
+        # end of step: J and F^-1 (branch free, as above), P = J V0 (sigma - qI) F^-T
+        f00, f01, f02 = _ld3(w, _FF, c)
+        f10, f11, f12 = _ld3(w, _FF + 3, c)
+        f20, f21, f22 = _ld3(w, _FF + 6, c)
+        c00 = f11 * f22 - f12 * f21
+        c01 = f12 * f20 - f10 * f22
+        c02 = f10 * f21 - f11 * f20
+        jac = f00 * c00 + f01 * c01 + f02 * c02
+        r = 1.0 / jac if jac > 0.0 else 0.0
+        a00 = c00 * r
+        a01 = (f02 * f21 - f01 * f22) * r
+        a02 = (f01 * f12 - f02 * f11) * r
+        a10 = c01 * r
+        a11 = (f00 * f22 - f02 * f20) * r
+        a12 = (f02 * f10 - f00 * f12) * r
+        a20 = c02 * r
+        a21 = (f01 * f20 - f00 * f21) * r
+        a22 = (f00 * f11 - f01 * f10) * r
+        vol = jac * v0
+        _set(w, _JAC, c, jac)
+        _set(w, _VOL, c, vol)
+        sxx = (s0 - q) * vol
+        syy = (s1 - q) * vol
+        szz = (s2 - q) * vol
+        sxy = s3 * vol
+        syz = s4 * vol
+        szx = s5 * vol
+        P00 = sxx * a00 + sxy * a01 + szx * a02
+        P01 = sxx * a10 + sxy * a11 + szx * a12
+        P02 = sxx * a20 + sxy * a21 + szx * a22
+        P10 = sxy * a00 + syy * a01 + syz * a02
+        P11 = sxy * a10 + syy * a11 + syz * a12
+        P12 = sxy * a20 + syy * a21 + syz * a22
+        P20 = szx * a00 + syz * a01 + szz * a02
+        P21 = szx * a10 + syz * a11 + szz * a12
+        P22 = szx * a20 + syz * a21 + szz * a22
+        P = (P00, P01, P02, P10, P11, P12, P20, P21, P22)
+        a = (a00, a01, a02, a10, a11, a12, a20, a21, a22)
+        g = _pass2_entry(w, c, 0, P, a, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        g = _pass2_entry(w, c, 1, P, a, g)
+        g = _pass2_entry(w, c, 2, P, a, g)
+        g = _pass2_entry(w, c, 3, P, a, g)
+        g = _pass2_entry(w, c, 4, P, a, g)
+        g = _pass2_entry(w, c, 5, P, a, g)
+        g = _pass2_entry(w, c, 6, P, a, g)
+        g = _pass2_entry(w, c, 7, P, a, g)
+        g00, g11, g22, g01, g12, g02, l1 = g
+        _st3(w, _G, c, g00, g11, g22)
+        _st3(w, _G + 3, c, g01, g12, g02)
+        _set(w, _G + 6, c, l1)
+        _set(w, _G + 7, c, tr_d)
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, volume0, stress, history,
               wave_modulus, volume, memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic,
-              bulk_linear, force, grad_v, deps, work):
+              bulk_linear, force, grad_v, deps, work, simd_rows):
     """The RK / coupled point loop over ``points[start:stop]`` (rows ``rows[start:stop]``), in batches of
     :data:`fecrk.forces.BATCH` points whose hourglass forces go through the FE kernel's SIMD phase.
 
-    ``work`` is scratch of :data:`RK_WORK_SIZE` float64.
+    ``work`` is scratch of :data:`RK_WORK_SIZE` float64. With ``simd_rows`` a batch whose rows all have
+    :data:`ROW8` entries runs in SIMD (the same results bit for bit); otherwise point by point.
 
     Adds each point's internal and hourglass forces into ``force``; leaves the last point's mid-step
     velocity gradient in ``grad_v`` and strain increment in ``deps``. Returns (e_int, e_hourglass,
@@ -288,185 +549,244 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
     e_bv = 0.0
     dt_min = np.inf
     dt_point = -1
-    w = work[:SCRATCH_SIZE]
-    g_rows = work[SCRATCH_SIZE:]        # per lane: g00 g11 g22 g01 g12 g02 l1 tr_d and the cell's V0
+    w = work
+    g_rows = work[_G * BATCH:]          # per lane: g00 g11 g22 g01 g12 g02 l1 tr_d and the cell's V0
+    sbuf = work[SCRATCH_SIZE - 12:SCRATCH_SIZE - 6]     # the FE scratch's material buffers
+    dbuf = work[SCRATCH_SIZE - 6:SCRATCH_SIZE]
     for jb in range(start, stop, BATCH):
         nb = min(BATCH, stop - jb)
         n_ok = nb
         fail_point = -1
         fail_code = FAIL_NONE
-        # ---- per point: rows, stress update, Piola forces (scalar: rows differ in length)
-        for lane in range(nb):
-            j = jb + lane
-            p = points[j]
-            k = rows[j]
-            k0 = offsets[k]
-            k1 = offsets[k + 1]
-            v0 = volume0[k]
-            part = point_part[p]
-            rho = density[part]
-            # ---- pass 1: F (end of step) and S = sum v (x) dPsi/dX, one gather of x and v
-            f00 = f01 = f02 = f10 = f11 = f12 = f20 = f21 = f22 = 0.0
-            s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
-            for m in range(k0, k1):
-                I = nodes[m]
-                d0 = dpsi_dX[m, 0]
-                d1 = dpsi_dX[m, 1]
-                d2 = dpsi_dX[m, 2]
-                xi = x[I, 0]
-                f00 += xi * d0
-                f01 += xi * d1
-                f02 += xi * d2
-                xi = x[I, 1]
-                f10 += xi * d0
-                f11 += xi * d1
-                f12 += xi * d2
-                xi = x[I, 2]
-                f20 += xi * d0
-                f21 += xi * d1
-                f22 += xi * d2
-                vi = v[I, 0]
-                s00 += vi * d0
-                s01 += vi * d1
-                s02 += vi * d2
-                vi = v[I, 1]
-                s10 += vi * d0
-                s11 += vi * d1
-                s12 += vi * d2
-                vi = v[I, 2]
-                s20 += vi * d0
-                s21 += vi * d1
-                s22 += vi * d2
-            d_int = 0.0
-            d_bv = 0.0
-            q = 0.0
-            tr_d = 0.0
+        row8 = simd_rows and _rows8_batch(offsets, rows, jb, nb)
+        if row8:
+            # ---- 8-node rows: SIMD kinematics and forces around scalar material calls
+            all_elastic = _rows8_gather(points, rows, jb, nb, offsets, nodes, dpsi_dX, volume0, x, v, stress,
+                                        wave_modulus, memory, point_part, kinds, params, density, w)
+            _rows8_kinematics(w, nb, dt)
             if dt > 0.0:
-                # ---- mid-step: F_mid = F - dt/2 S, L = S F_mid^-1, objective stress update
-                j_mid, a00, a01, a02, a10, a11, a12, a20, a21, a22 = _det_inv_t(
-                    f00 - half * s00, f01 - half * s01, f02 - half * s02,
-                    f10 - half * s10, f11 - half * s11, f12 - half * s12,
-                    f20 - half * s20, f21 - half * s21, f22 - half * s22)
-                if not j_mid > 0.0:
+                if all_elastic:
+                    _elastic_batch(w, nb)
+                else:
+                    _materials_batch(points, jb, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf)
+            else:
+                _unstrained_rows(w, nb)
+            _rows8_forces(w, nb, dt, bulk_quadratic, bulk_linear)
+            for lane in range(nb):
+                j = jb + lane
+                p = points[j]
+                if _get(w, _KFAIL, lane) != 0.0:
                     fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
                     break
-                L00 = s00 * a00 + s01 * a10 + s02 * a20
-                L01 = s00 * a01 + s01 * a11 + s02 * a21
-                L02 = s00 * a02 + s01 * a12 + s02 * a22
-                L10 = s10 * a00 + s11 * a10 + s12 * a20
-                L11 = s10 * a01 + s11 * a11 + s12 * a21
-                L12 = s10 * a02 + s11 * a12 + s12 * a22
-                L20 = s20 * a00 + s21 * a10 + s22 * a20
-                L21 = s20 * a01 + s21 * a11 + s22 * a21
-                L22 = s20 * a02 + s21 * a12 + s22 * a22
-                grad_v[0, 0] = L00
-                grad_v[0, 1] = L01
-                grad_v[0, 2] = L02
-                grad_v[1, 0] = L10
-                grad_v[1, 1] = L11
-                grad_v[1, 2] = L12
-                grad_v[2, 0] = L20
-                grad_v[2, 1] = L21
-                grad_v[2, 2] = L22
-                vol_mid = j_mid * v0
-                # fecrk.forces.stress_point_update, unrolled (as the FE loop does)
-                deps[0] = L00 * dt
-                deps[1] = L11 * dt
-                deps[2] = L22 * dt
-                deps[3] = 0.5 * (L01 + L10) * dt
-                deps[4] = 0.5 * (L12 + L21) * dt
-                deps[5] = 0.5 * (L20 + L02) * dt
-                r0, r1, r2, r3, r4, r5 = rotate_stress_t(stress[p, 0], stress[p, 1], stress[p, 2], stress[p, 3],
-                                                         stress[p, 4], stress[p, 5], 0.5 * (L21 - L12) * dt,
-                                                         0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
-                stress[p, 0] = r0
-                stress[p, 1] = r1
-                stress[p, 2] = r2
-                stress[p, 3] = r3
-                stress[p, 4] = r4
-                stress[p, 5] = r5
-                elem_length = vol_mid ** (1.0 / 3.0)
-                modulus = material_update(kinds[part], params[part], stress[p], history[p], deps, dt, elem_length)
-                wave_modulus[p] = modulus
-                e0 = deps[0]
-                e1 = deps[1]
-                e2 = deps[2]
-                t0 = stress[p, 0]
-                t1 = stress[p, 1]
-                de = 0.5 * ((r0 + t0) * e0 + (r1 + t1) * e1 + (r2 + stress[p, 2]) * e2
-                            + 2.0 * ((r3 + stress[p, 3]) * deps[3] + (r4 + stress[p, 4]) * deps[4]
-                                     + (r5 + stress[p, 5]) * deps[5]))
-                tr_d = (e0 + e1 + e2) / dt
-                if not (np.isfinite(modulus) and modulus > 0.0 and np.isfinite(t0 + t1)):
-                    fail_point, fail_code, n_ok = p, FAIL_MATERIAL, lane
+                if dt > 0.0:
+                    for i in range(3):
+                        for jj in range(3):
+                            grad_v[i, jj] = _get(w, _LG + 3 * i + jj, lane)
+                    for i in range(6):
+                        deps[i] = _get(w, _E + i, lane)
+                    modulus = _get(w, _MOD, lane)
+                    if not (np.isfinite(modulus) and modulus > 0.0
+                            and np.isfinite(_get(w, _S, lane) + _get(w, _S + 1, lane))):
+                        fail_point, fail_code, n_ok = p, FAIL_MATERIAL, lane
+                        break
+                if not _get(w, _JAC, lane) > 0.0:
+                    fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
                     break
-                if tr_d < 0.0:
-                    c = np.sqrt(modulus / rho)
-                    rho_mid = rho * v0 / vol_mid                     # current density
-                    q = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * c * tr_d)
-                d_int = de * vol_mid
-                d_bv = -0.5 * (memory[p, 12] + q) * tr_d * dt * vol_mid     # trapezoidal, as the FE loop
-                memory[p, 12] = q
-            # ---- end of step: J, F^-1 and P = J V0 (sigma - qI) F^-T
-            jac, a00, a01, a02, a10, a11, a12, a20, a21, a22 = _det_inv_t(f00, f01, f02, f10, f11, f12,
-                                                                          f20, f21, f22)
-            if not jac > 0.0:
-                fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
-                break
-            vol = jac * v0
-            volume[p] = vol
-            sxx = (stress[p, 0] - q) * vol
-            syy = (stress[p, 1] - q) * vol
-            szz = (stress[p, 2] - q) * vol
-            sxy = stress[p, 3] * vol
-            syz = stress[p, 4] * vol
-            szx = stress[p, 5] * vol
-            P00 = sxx * a00 + sxy * a01 + szx * a02
-            P01 = sxx * a10 + sxy * a11 + szx * a12
-            P02 = sxx * a20 + sxy * a21 + szx * a22
-            P10 = sxy * a00 + syy * a01 + syz * a02
-            P11 = sxy * a10 + syy * a11 + syz * a12
-            P12 = sxy * a20 + syy * a21 + syz * a22
-            P20 = szx * a00 + syz * a01 + szz * a02
-            P21 = szx * a10 + syz * a11 + szz * a12
-            P22 = szx * a20 + syz * a21 + szz * a22
-            # ---- pass 2: scatter f_I = P dPsi_I/dX; time-step sums of g_I = dPsi_I/dX . F^-1
-            g00 = g11 = g22 = g01 = g12 = g02 = 0.0
-            l1 = 0.0
-            for m in range(k0, k1):
-                I = nodes[m]
-                d0 = dpsi_dX[m, 0]
-                d1 = dpsi_dX[m, 1]
-                d2 = dpsi_dX[m, 2]
-                force[I, 0] += P00 * d0 + P01 * d1 + P02 * d2
-                force[I, 1] += P10 * d0 + P11 * d1 + P12 * d2
-                force[I, 2] += P20 * d0 + P21 * d1 + P22 * d2
-                u0 = d0 * a00 + d1 * a10 + d2 * a20
-                u1 = d0 * a01 + d1 * a11 + d2 * a21
-                u2 = d0 * a02 + d1 * a12 + d2 * a22
-                g00 += u0 * u0
-                g11 += u1 * u1
-                g22 += u2 * u2
-                g01 += u0 * u1
-                g12 += u1 * u2
-                g02 += u0 * u2
-                l1 += np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
-            g_rows[0 * BATCH + lane] = g00
-            g_rows[1 * BATCH + lane] = g11
-            g_rows[2 * BATCH + lane] = g22
-            g_rows[3 * BATCH + lane] = g01
-            g_rows[4 * BATCH + lane] = g12
-            g_rows[5 * BATCH + lane] = g02
-            g_rows[6 * BATCH + lane] = l1
-            g_rows[7 * BATCH + lane] = tr_d
-            g_rows[8 * BATCH + lane] = v0
-            e_int += d_int
-            e_bv += d_bv
+                for i in range(6):
+                    stress[p, i] = _get(w, _S + i, lane)
+                wave_modulus[p] = _get(w, _MOD, lane)
+                memory[p, 12] = _get(w, _MEM + 12, lane)
+                volume[p] = _get(w, _VOL, lane)
+                k0 = offsets[rows[j]]
+                for m in range(ROW8):
+                    node = nodes[k0 + m]
+                    force[node, 0] += _get(w, _F + 3 * m, lane)
+                    force[node, 1] += _get(w, _F + 3 * m + 1, lane)
+                    force[node, 2] += _get(w, _F + 3 * m + 2, lane)
+                e_int += _get(w, _DINT, lane)
+                e_bv += _get(w, _DBV, lane)
+        else:
+            # ---- otherwise per point: rows, stress update, Piola forces (scalar: rows differ in length)
+            for lane in range(nb):
+                j = jb + lane
+                p = points[j]
+                k = rows[j]
+                k0 = offsets[k]
+                k1 = offsets[k + 1]
+                v0 = volume0[k]
+                part = point_part[p]
+                rho = density[part]
+                # ---- pass 1: F (end of step) and S = sum v (x) dPsi/dX, one gather of x and v
+                f00 = f01 = f02 = f10 = f11 = f12 = f20 = f21 = f22 = 0.0
+                s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
+                for m in range(k0, k1):
+                    I = nodes[m]
+                    d0 = dpsi_dX[m, 0]
+                    d1 = dpsi_dX[m, 1]
+                    d2 = dpsi_dX[m, 2]
+                    xi = x[I, 0]
+                    f00 += xi * d0
+                    f01 += xi * d1
+                    f02 += xi * d2
+                    xi = x[I, 1]
+                    f10 += xi * d0
+                    f11 += xi * d1
+                    f12 += xi * d2
+                    xi = x[I, 2]
+                    f20 += xi * d0
+                    f21 += xi * d1
+                    f22 += xi * d2
+                    vi = v[I, 0]
+                    s00 += vi * d0
+                    s01 += vi * d1
+                    s02 += vi * d2
+                    vi = v[I, 1]
+                    s10 += vi * d0
+                    s11 += vi * d1
+                    s12 += vi * d2
+                    vi = v[I, 2]
+                    s20 += vi * d0
+                    s21 += vi * d1
+                    s22 += vi * d2
+                d_int = 0.0
+                d_bv = 0.0
+                q = 0.0
+                tr_d = 0.0
+                if dt > 0.0:
+                    # ---- mid-step: F_mid = F - dt/2 S, L = S F_mid^-1, objective stress update
+                    j_mid, a00, a01, a02, a10, a11, a12, a20, a21, a22 = _det_inv_t(
+                        f00 - half * s00, f01 - half * s01, f02 - half * s02,
+                        f10 - half * s10, f11 - half * s11, f12 - half * s12,
+                        f20 - half * s20, f21 - half * s21, f22 - half * s22)
+                    if not j_mid > 0.0:
+                        fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
+                        break
+                    L00 = s00 * a00 + s01 * a10 + s02 * a20
+                    L01 = s00 * a01 + s01 * a11 + s02 * a21
+                    L02 = s00 * a02 + s01 * a12 + s02 * a22
+                    L10 = s10 * a00 + s11 * a10 + s12 * a20
+                    L11 = s10 * a01 + s11 * a11 + s12 * a21
+                    L12 = s10 * a02 + s11 * a12 + s12 * a22
+                    L20 = s20 * a00 + s21 * a10 + s22 * a20
+                    L21 = s20 * a01 + s21 * a11 + s22 * a21
+                    L22 = s20 * a02 + s21 * a12 + s22 * a22
+                    grad_v[0, 0] = L00
+                    grad_v[0, 1] = L01
+                    grad_v[0, 2] = L02
+                    grad_v[1, 0] = L10
+                    grad_v[1, 1] = L11
+                    grad_v[1, 2] = L12
+                    grad_v[2, 0] = L20
+                    grad_v[2, 1] = L21
+                    grad_v[2, 2] = L22
+                    vol_mid = j_mid * v0
+                    # fecrk.forces.stress_point_update, unrolled (as the FE loop does)
+                    deps[0] = L00 * dt
+                    deps[1] = L11 * dt
+                    deps[2] = L22 * dt
+                    deps[3] = 0.5 * (L01 + L10) * dt
+                    deps[4] = 0.5 * (L12 + L21) * dt
+                    deps[5] = 0.5 * (L20 + L02) * dt
+                    r0, r1, r2, r3, r4, r5 = rotate_stress_t(stress[p, 0], stress[p, 1], stress[p, 2], stress[p, 3],
+                                                             stress[p, 4], stress[p, 5], 0.5 * (L21 - L12) * dt,
+                                                             0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
+                    stress[p, 0] = r0
+                    stress[p, 1] = r1
+                    stress[p, 2] = r2
+                    stress[p, 3] = r3
+                    stress[p, 4] = r4
+                    stress[p, 5] = r5
+                    elem_length = cbrt_s(vol_mid)
+                    modulus = material_update(kinds[part], params[part], stress[p], history[p], deps, dt, elem_length)
+                    wave_modulus[p] = modulus
+                    e0 = deps[0]
+                    e1 = deps[1]
+                    e2 = deps[2]
+                    t0 = stress[p, 0]
+                    t1 = stress[p, 1]
+                    de = 0.5 * ((r0 + t0) * e0 + (r1 + t1) * e1 + (r2 + stress[p, 2]) * e2
+                                + 2.0 * ((r3 + stress[p, 3]) * deps[3] + (r4 + stress[p, 4]) * deps[4]
+                                         + (r5 + stress[p, 5]) * deps[5]))
+                    tr_d = (e0 + e1 + e2) / dt
+                    if not (np.isfinite(modulus) and modulus > 0.0 and np.isfinite(t0 + t1)):
+                        fail_point, fail_code, n_ok = p, FAIL_MATERIAL, lane
+                        break
+                    if tr_d < 0.0:
+                        c = np.sqrt(modulus / rho)
+                        rho_mid = rho * v0 / vol_mid                     # current density
+                        q = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d
+                                                     - bulk_linear * c * tr_d)
+                    d_int = de * vol_mid
+                    d_bv = -0.5 * (memory[p, 12] + q) * tr_d * dt * vol_mid     # trapezoidal, as the FE loop
+                    memory[p, 12] = q
+                # ---- end of step: J, F^-1 and P = J V0 (sigma - qI) F^-T
+                jac, a00, a01, a02, a10, a11, a12, a20, a21, a22 = _det_inv_t(f00, f01, f02, f10, f11, f12,
+                                                                              f20, f21, f22)
+                if not jac > 0.0:
+                    fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
+                    break
+                vol = jac * v0
+                volume[p] = vol
+                sxx = (stress[p, 0] - q) * vol
+                syy = (stress[p, 1] - q) * vol
+                szz = (stress[p, 2] - q) * vol
+                sxy = stress[p, 3] * vol
+                syz = stress[p, 4] * vol
+                szx = stress[p, 5] * vol
+                P00 = sxx * a00 + sxy * a01 + szx * a02
+                P01 = sxx * a10 + sxy * a11 + szx * a12
+                P02 = sxx * a20 + sxy * a21 + szx * a22
+                P10 = sxy * a00 + syy * a01 + syz * a02
+                P11 = sxy * a10 + syy * a11 + syz * a12
+                P12 = sxy * a20 + syy * a21 + syz * a22
+                P20 = szx * a00 + syz * a01 + szz * a02
+                P21 = szx * a10 + syz * a11 + szz * a12
+                P22 = szx * a20 + syz * a21 + szz * a22
+                # ---- pass 2: scatter f_I = P dPsi_I/dX; time-step sums of g_I = dPsi_I/dX . F^-1
+                g00 = g11 = g22 = g01 = g12 = g02 = 0.0
+                l1 = 0.0
+                for m in range(k0, k1):
+                    I = nodes[m]
+                    d0 = dpsi_dX[m, 0]
+                    d1 = dpsi_dX[m, 1]
+                    d2 = dpsi_dX[m, 2]
+                    force[I, 0] += P00 * d0 + P01 * d1 + P02 * d2
+                    force[I, 1] += P10 * d0 + P11 * d1 + P12 * d2
+                    force[I, 2] += P20 * d0 + P21 * d1 + P22 * d2
+                    u0 = d0 * a00 + d1 * a10 + d2 * a20
+                    u1 = d0 * a01 + d1 * a11 + d2 * a21
+                    u2 = d0 * a02 + d1 * a12 + d2 * a22
+                    g00 += u0 * u0
+                    g11 += u1 * u1
+                    g22 += u2 * u2
+                    g01 += u0 * u1
+                    g12 += u1 * u2
+                    g02 += u0 * u2
+                    l1 += np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+                g_rows[0 * BATCH + lane] = g00
+                g_rows[1 * BATCH + lane] = g11
+                g_rows[2 * BATCH + lane] = g22
+                g_rows[3 * BATCH + lane] = g01
+                g_rows[4 * BATCH + lane] = g12
+                g_rows[5 * BATCH + lane] = g02
+                g_rows[6 * BATCH + lane] = l1
+                g_rows[7 * BATCH + lane] = tr_d
+                g_rows[8 * BATCH + lane] = v0
+                e_int += d_int
+                e_bv += d_bv
         # ---- viscous hourglass control on the cells' vertices, exact cell volume: the FE kernel's SIMD
         # force phase with zero stress (the same Walsh-form arithmetic, see fecrk.forces.hourglass_batch)
         if hg_coefficient > 0.0 and n_ok > 0:
-            hourglass_batch(points, jb, n_ok, cells, x, v, wave_modulus, g_rows[8 * BATCH:9 * BATCH], memory,
-                            point_part, density, dt, hg_coefficient, w)
+            if row8 and _rows_are_cells(points, rows, jb, n_ok, offsets, nodes, cells):
+                # rows _X, _V already hold the cells' vertices (rows in cell order, see _cell_order)
+                for lane in range(n_ok):
+                    p = points[jb + lane]
+                    for i in range(12):
+                        _set(w, _MEM + i, lane, memory[p, i])
+                hourglass_forces_batch(w, n_ok, hg_coefficient)
+            else:
+                hourglass_batch(points, jb, n_ok, cells, x, v, wave_modulus, g_rows[8 * BATCH:9 * BATCH], memory,
+                                point_part, density, hg_coefficient, w)
         for lane in range(n_ok):
             p = points[jb + lane]
             rho = density[point_part[p]]
@@ -517,7 +837,7 @@ def make_rk_scratch(max_row):
 
 
 @numba.njit(cache=True)
-def rk_point(p, k, geometry, tables, state, materials, controls, scratch, force):
+def rk_point(p, k, geometry, tables, state, materials, controls, scratch, force, simd_rows=True):
     """All work of one RK / coupled Gauss point ``p`` (a cell) with shape-function row ``k``.
 
     Adds the point's internal and hourglass nodal forces into ``force`` (n_nodes, 3) (only when it
@@ -535,7 +855,8 @@ def rk_point(p, k, geometry, tables, state, materials, controls, scratch, force)
     index[1] = k
     out = _rk_range(index[0:1], index[1:2], 0, 1, cells, x, v, offsets, nodes, dpsi_dX, volume0, stress,
                     history, wave_modulus, volume, memory, point_part, kinds, params, density, float(dt),
-                    float(hg_coefficient), float(bulk_quadratic), float(bulk_linear), force, grad_v, deps, work)
+                    float(hg_coefficient), float(bulk_quadratic), float(bulk_linear), force, grad_v, deps, work,
+                    simd_rows)
     if out[6] != FAIL_NONE:
         return 0.0, 0.0, 0.0, 0.0, out[6]
     return out[0], out[1], out[2], out[3], FAIL_NONE
@@ -553,7 +874,7 @@ def max_row_length(offsets, rows):
 
 
 @numba.njit(cache=True)
-def rk_forces_serial(points, rows, geometry, tables, state, materials, controls, force):
+def rk_forces_serial(points, rows, geometry, tables, state, materials, controls, force, simd_rows=True):
     """Serial loop over RK / coupled ``points`` (``rows[k]`` = CSR row of ``points[k]``).
 
     Adds into ``force`` (the caller zeroes it; the FE loop adds into the same array). Returns
@@ -568,7 +889,7 @@ def rk_forces_serial(points, rows, geometry, tables, state, materials, controls,
     return _rk_range(points, rows, 0, points.shape[0], cells, x, v, offsets, nodes, dpsi_dX, volume0, stress,
                      history, wave_modulus, volume, memory, point_part, kinds, params, density, float(dt),
                      float(hg_coefficient), float(bulk_quadratic), float(bulk_linear), force,
-                     np.empty((3, 3)), np.empty(6), np.empty(RK_WORK_SIZE))
+                     np.empty((3, 3)), np.empty(6), np.empty(RK_WORK_SIZE), simd_rows)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -678,7 +999,30 @@ def _build_tables(cells, X, points, R, rk_offsets, rk_nodes, rk_psi, rk_dpsi,
         o = offsets[k]
         n = _blend_into(fe_nodes, dN, rk_nodes[r0:r1], rk_psi[r0:r1], rk_dpsi[r0:r1], R[k],
                         nodes[o:], psi[o:], dpsi[o:])
+        if n == ROW8:
+            _cell_order(fe_nodes, nodes[o:o + n], psi[o:o + n], dpsi[o:o + n])
         offsets[k + 1] = o + n
+
+
+@numba.njit(cache=True)
+def _cell_order(cell_nodes, nodes, psi, dpsi):
+    """Reorder an 8-entry row whose nodes are its cell's vertices into the cell's vertex order (in place),
+    so that the SIMD batch path gathers them once for the row and the hourglass forces; other rows stay."""
+    order = np.empty(ROW8, dtype=np.int64)
+    for a in range(ROW8):
+        order[a] = -1
+        for m in range(ROW8):
+            if nodes[m] == cell_nodes[a]:
+                order[a] = m
+        if order[a] < 0:
+            return
+    p_old = psi.copy()
+    d_old = dpsi.copy()
+    for a in range(ROW8):
+        nodes[a] = cell_nodes[a]
+        psi[a] = p_old[order[a]]
+        for i in range(3):
+            dpsi[a, i] = d_old[order[a], i]
 
 
 def cell_centroids(cells, X):
@@ -735,9 +1079,9 @@ def build_point_tables(cells, X, points, R, rk_tables_for_points):
 @numba.njit(cache=True)
 def rk_forces_flat(points, rows, cells, x, v, offsets, nodes, dpsi_dX, volume0, stress, history, wave_modulus,
                    volume, memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic,
-                   bulk_linear, force, grad_v, deps, work):
+                   bulk_linear, force, grad_v, deps, work, simd_rows=True):
     """:func:`rk_forces_serial` with flat arguments (fast numba dispatch; see fecrk.forces.fe_forces_flat)
     and caller-owned ``work`` (:data:`RK_WORK_SIZE` float64)."""
     return _rk_range(points, rows, 0, points.shape[0], cells, x, v, offsets, nodes, dpsi_dX, volume0, stress,
                      history, wave_modulus, volume, memory, point_part, kinds, params, density, dt,
-                     hg_coefficient, bulk_quadratic, bulk_linear, force, grad_v, deps, work)
+                     hg_coefficient, bulk_quadratic, bulk_linear, force, grad_v, deps, work, simd_rows)

@@ -19,6 +19,97 @@ MAT = LinearElastic(density=2400.0, youngs_modulus=30e9, poissons_ratio=0.2)
 
 
 # --------------------------------------------------------------------------------------------------
+# The SIMD batch path of 8-node rows against the point-by-point loop
+# --------------------------------------------------------------------------------------------------
+
+def kcc_materials(num_cells):
+    from fecrk.materials.kcc import KCCConcrete
+    mat = KCCConcrete.from_fc(40e6)
+    return mat, (np.zeros(num_cells, dtype=np.int64), np.array([mat.kind], dtype=np.int64), mat.params[None, :].copy(),
+                 np.array([mat.density]))
+
+
+def both_paths(tables, cells, x, v, state, mats, ctrl, rows=None):
+    """rk_forces_serial with and without the SIMD row path on copies of ``state``: (returns, forces, states)."""
+    points = np.arange(len(cells))
+    rows = points if rows is None else rows
+    out = []
+    for simd in (True, False):
+        st = tuple(a.copy() for a in state)
+        force = np.zeros_like(x)
+        res = frk.rk_forces_serial(points, rows, (cells, x, v), tables, st, mats, ctrl, force, simd)
+        out.append((res, force, st))
+    return out
+
+
+@pytest.mark.parametrize("material", ["elastic", "kcc"])
+def test_simd_rows_equal_point_by_point_loop_bit_for_bit(material):
+    """Regular grid at s = 1.01 (every row 8 nodes, the cell's vertices in its order): the SIMD batch path
+    gives the point-by-point loop's forces, stresses, history, energies and time step exactly, through
+    the elastic fast path and the material dispatch (KCC loading past its elastic limit), and also
+    when the row entries are not in cell order (the hourglass then gathers the cell again)."""
+    X, cells = hex_grid((5, 4, 3), spacing=(0.01, 0.012, 0.009))
+    nc = len(cells)
+    points = np.arange(nc)
+    tables = point_tables(X, cells, points, 1.01)
+    off, nodes = tables[0], tables[1]
+    assert np.all(np.diff(off) == 8)
+    np.testing.assert_array_equal(nodes.reshape(-1, 8), cells)          # rows in cell order
+    rng = np.random.default_rng(5)
+    x = warp(X, 2e-4) + 1e-5 * rng.standard_normal(X.shape)
+    v = 2.0 * rng.standard_normal(X.shape) - 30.0 * X                     # compressing, with hourglass modes
+    dt = 2e-7
+    if material == "elastic":
+        mats = make_materials(nc)
+        state = make_state(nc, SIGMA0)
+    else:
+        mat, mats = kcc_materials(nc)
+        state = list(make_state(nc, -0.9 * 40e6 * np.array([1, 1, 1, 0, 0, 0])))
+        state[1] = np.tile(mat.initial_history(), (nc, 1))
+        state[2][:] = mat.wave_modulus()
+        state = tuple(state)
+        v = v * 40.0
+    state[5][:] = 1e3 * rng.standard_normal(state[5].shape)              # previous hourglass / bulk forces
+    ctrl = controls(dt, hourglass=0.1, bq=1.5, bl=0.06)
+    shuffled = tuple(a.copy() for a in tables)
+    for k in range(nc):                                                  # reverse every row's entries
+        sl = slice(off[k], off[k + 1])
+        for a in shuffled[1:4]:
+            a[sl] = a[sl][::-1]
+    for tab in (tables, shuffled):
+        (r_simd, f_simd, st_simd), (r_loop, f_loop, st_loop) = both_paths(tab, cells, x, v, state, mats, ctrl)
+        assert r_simd[6] == frk.FAIL_NONE
+        assert r_simd == r_loop
+        np.testing.assert_array_equal(f_simd, f_loop)
+        for a, b in zip(st_simd, st_loop):
+            np.testing.assert_array_equal(a, b)
+        assert r_simd[1] > 0.0 and np.abs(f_simd).max() > 0.0
+    if material == "kcc":
+        assert np.any(st_simd[1] != state[1])                            # the material did update history
+    # the first call (dt = 0) too
+    (r_simd, f_simd, _), (r_loop, f_loop, _) = both_paths(tables, cells, x, v, state, mats, controls(0.0, 0.1))
+    assert r_simd == r_loop
+    np.testing.assert_array_equal(f_simd, f_loop)
+
+
+def test_simd_rows_report_the_same_failure_as_the_loop():
+    """An inverted point in a batch: both paths name the same point and code, and add the same forces of
+    the points before it."""
+    X, cells = hex_grid(3)
+    nc = len(cells)
+    tables = point_tables(X, cells, np.arange(nc), 1.01)
+    x = X.copy()
+    bad = 13
+    x[cells[bad]] = X[cells[bad]].mean(axis=0) - 2.0 * (X[cells[bad]] - X[cells[bad]].mean(axis=0))
+    (r_simd, f_simd, _), (r_loop, f_loop, _) = both_paths(tables, cells, x, np.zeros_like(X),
+                                                         make_state(nc, SIGMA0), make_materials(nc),
+                                                         controls(1e-6, 0.1))
+    assert r_simd[5] == r_loop[5] == bad and r_simd[6] == r_loop[6] == frk.FAIL_RK_JACOBIAN
+    assert r_simd[:3] == r_loop[:3]
+    np.testing.assert_array_equal(f_simd, f_loop)
+
+
+# --------------------------------------------------------------------------------------------------
 # Helpers
 # --------------------------------------------------------------------------------------------------
 
