@@ -6,13 +6,14 @@ import time
 import numpy as np
 
 
-def bench_coupled(cells: int = 16, repeat: int = 3) -> dict:
+def bench_coupled(cells: int = 16, repeat: int = 5) -> dict:
     """Wall time of the uuc scene (same mesh) with fe and coupled; overhead = coupled / fe - 1.
 
     One untimed pass of each method compiles; then ``repeat`` rounds run fe and coupled back to back
     (interleaved, so that a change in the machine's load hits both) and the best wall time of each
-    counts (``overhead_per_round`` shows the spread). Also returns the per-point cost of the FE and RK force kernels on the coupled run's final
-    RK points (:func:`kernel_costs`).
+    counts; ``overhead_median_of_rounds`` is the median of the rounds' own ratios, a second estimate that
+    a single slow round cannot move (``overhead_per_round`` shows the spread). Also returns the per-point
+    cost of the FE and RK force kernels on the coupled run's final RK points (:func:`kernel_costs`).
     """
     import tempfile
 
@@ -38,7 +39,8 @@ def bench_coupled(cells: int = 16, repeat: int = 3) -> dict:
             rounds.append(wall["coupled"] / wall["fe"] - 1.0)
     c = info["coupled"]
     out = {"fe_wall_s": best["fe"], "coupled_wall_s": best["coupled"],
-           "overhead": best["coupled"] / best["fe"] - 1.0, "overhead_per_round": rounds, "cells": c["cells"], "steps": c["steps"],
+           "overhead": best["coupled"] / best["fe"] - 1.0, "overhead_median_of_rounds": float(np.median(rounds)),
+           "overhead_per_round": rounds, "cells": c["cells"], "steps": c["steps"],
            "rk_points_final": c.get("rk_points", 0), "points_converted": c.get("points_converted", 0),
            "peak_ratio_fe": info["fe"].get("peak_ratio"), "peak_ratio_coupled": c.get("peak_ratio")}
     out.update(kernel_costs(solver))

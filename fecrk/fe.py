@@ -230,11 +230,6 @@ def volume_derivatives_t(A1, A2, A3, A4, A5, A6):
     return G1, G2, G3, G4, G5, G6, vol / 3.0
 
 
-#: :func:`volume_derivatives_t` inlined by numba at every call site: SIMD batch loops may call it (LLVM
-#: does not inline the plain version there, and a call returning a tuple stops its vectoriser)
-volume_derivatives_i = numba.njit(cache=True, error_model="numpy", inline="always")(volume_derivatives_t.py_func)
-
-
 @numba.njit(cache=True, error_model="numpy")
 def _grad_row(b1, b2, b3, b4, b5, b6, G1, G2, G3, G4, G5, G6, j, inv):
     return ((((((b1 * G1[j] + b2 * G2[j]) + b3 * G3[j]) + b4 * G4[j]) + b5 * G5[j]) + b6 * G6[j])) * inv
@@ -254,6 +249,12 @@ def velocity_gradient_t(B1, B2, B3, B4, B5, B6, G1, G2, G3, G4, G5, G6, vol):
           _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 1, inv),
           _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 2, inv))
     return r0, r1, r2
+
+
+# The same two operators inlined by numba at every call site, for the SIMD batch loops of fecrk.forces:
+# LLVM does not inline the plain versions there, and a call that returns a tuple stops its vectoriser
+volume_derivatives_i = numba.njit(cache=True, error_model="numpy", inline="always")(volume_derivatives_t.py_func)
+velocity_gradient_i = numba.njit(cache=True, error_model="numpy", inline="always")(velocity_gradient_t.py_func)
 
 
 @numba.njit(cache=True)

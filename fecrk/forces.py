@@ -19,8 +19,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fecrk.fe import (_comb_t, _dot_t, _face_area2, _grad_row, cbrt_s, cross_t, distortion_row_t, inverse_butterfly_t,
-                      min_corner_jacobian_t, volume_derivatives_i, walsh_forward_t)
+from fecrk.fe import (_dot_t, _face_area2, cbrt_s, cross_t, distortion_row_t, inverse_butterfly_t,
+                      min_corner_jacobian_t, velocity_gradient_i, volume_derivatives_i, walsh_forward_t)
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.dispatch import material_update
 
@@ -179,44 +179,63 @@ def _gather(points, k0, nb, cells, x, v, stress, wave_modulus, volume0, memory, 
     return all_elastic
 
 
+@numba.njit(cache=True, inline="always")
+def _walsh_rows(w, c, row):
+    """Walsh transform of the 8 nodal 3-vectors of lane ``c`` in rows ``row .. row + 23`` (positions or velocities)."""
+    return walsh_forward_t(_ld3(w, row, c), _ld3(w, row + 3, c), _ld3(w, row + 6, c), _ld3(w, row + 9, c),
+                           _ld3(w, row + 12, c), _ld3(w, row + 15, c), _ld3(w, row + 18, c), _ld3(w, row + 21, c))
+
+
+@numba.njit(cache=True, inline="always")
+def work_and_bulk_viscosity(w, c, dt, bulk_quadratic, bulk_linear):
+    """Internal-work and bulk-viscosity increments of lane ``c`` over the step (from rows _S, _SR, _E, _VMID,
+    _LEN, _RHO, _VOL0, _MOD); keeps the new bulk pressure in row _MEM + 12.
+
+    Returns (q (Pa), tr_d (1/s), work increment (J), bulk-viscosity work increment (J)). The first call
+    (dt = 0) runs on neutral rows (:func:`_unstrained_rows`): tr_d = 0 and q keeps its old value, so that
+    no tuple has to cross a branch (a phi of tuples stops the vectoriser). Inlined into SIMD loops.
+    """
+    strained = dt > 0.0
+    dt_divisor = dt if strained else 1.0
+    rho = _get(w, _RHO, c)
+    v0 = _get(w, _VOL0, c)
+    modulus = _get(w, _MOD, c)
+    s0, s1, s2 = _ld3(w, _S, c)
+    s3, s4, s5 = _ld3(w, _S + 3, c)
+    r0, r1, r2 = _ld3(w, _SR, c)
+    r3, r4, r5 = _ld3(w, _SR + 3, c)
+    e0, e1, e2 = _ld3(w, _E, c)
+    e3, e4, e5 = _ld3(w, _E + 3, c)
+    vol_mid = _get(w, _VMID, c)
+    elem_length = _get(w, _LEN, c)
+    de = 0.5 * ((r0 + s0) * e0 + (r1 + s1) * e1 + (r2 + s2) * e2
+                + 2.0 * ((r3 + s3) * e3 + (r4 + s4) * e4 + (r5 + s5) * e5))
+    tr_d = (e0 + e1 + e2) / dt_divisor
+    rho_mid = rho * v0 / vol_mid if v0 > 0.0 else rho      # current density (v0 = 0 before the first call)
+    cq = np.sqrt(modulus / rho)
+    q_comp = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * cq * tr_d)
+    q = q_comp if tr_d < 0.0 else 0.0
+    q_old = _get(w, _MEM + 12, c)
+    _set(w, _MEM + 12, c, q if strained else q_old)
+    return q, tr_d, de * vol_mid, -0.5 * (q_old + q) * tr_d * dt * vol_mid
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _kinematics(w, nb, dt):
     """SIMD: mid-step volume and velocity gradient, strain increment, Hughes-Winget rotation of the stress."""
     hdt = 0.5 * dt
-    c1 = 1.0 / 64.0
-    c2 = 1.0 / 192.0
     for c in range(nb):
-        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(
-            _ld3(w, _X, c), _ld3(w, _X + 3, c), _ld3(w, _X + 6, c), _ld3(w, _X + 9, c),
-            _ld3(w, _X + 12, c), _ld3(w, _X + 15, c), _ld3(w, _X + 18, c), _ld3(w, _X + 21, c))
-        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(
-            _ld3(w, _V, c), _ld3(w, _V + 3, c), _ld3(w, _V + 6, c), _ld3(w, _V + 9, c),
-            _ld3(w, _V + 12, c), _ld3(w, _V + 15, c), _ld3(w, _V + 18, c), _ld3(w, _V + 21, c))
+        A0, A1, A2, A3, A4, A5, A6, A7 = _walsh_rows(w, c, _X)
+        B0, B1, B2, B3, B4, B5, B6, B7 = _walsh_rows(w, c, _V)
         M1 = _mid_t(A1, hdt, B1)
         M2 = _mid_t(A2, hdt, B2)
         M3 = _mid_t(A3, hdt, B3)
         M4 = _mid_t(A4, hdt, B4)
         M5 = _mid_t(A5, hdt, B5)
         M6 = _mid_t(A6, hdt, B6)
-        # fecrk.fe.volume_derivatives_t, written out (too large for LLVM to inline here)
-        G1 = _comb_t(c1, cross_t(M2, M3), -c2, cross_t(M5, M6))
-        G2 = _comb_t(c1, cross_t(M3, M1), c2, cross_t(M4, M6))
-        G3 = _comb_t(c1, cross_t(M1, M2), -c2, cross_t(M4, M5))
-        G4 = _comb_t(c2, cross_t(M6, M2), -c2, cross_t(M5, M3))
-        G5 = _comb_t(c2, cross_t(M1, M6), c2, cross_t(M4, M3))
-        G6 = _comb_t(c2, cross_t(M5, M1), c2, cross_t(M2, M4))
-        vol_mid = (((((_dot_t(M1, G1) + _dot_t(M2, G2)) + _dot_t(M3, G3)) + _dot_t(M4, G4)) + _dot_t(M5, G5))
-                   + _dot_t(M6, G6)) / 3.0
-        inv = 1.0 / vol_mid
-        L00 = _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 0, inv)
-        L01 = _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 1, inv)
-        L02 = _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 2, inv)
-        L10 = _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 0, inv)
-        L11 = _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 1, inv)
-        L12 = _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 2, inv)
-        L20 = _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 0, inv)
-        L21 = _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 1, inv)
-        L22 = _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 2, inv)
+        G1, G2, G3, G4, G5, G6, vol_mid = volume_derivatives_i(M1, M2, M3, M4, M5, M6)
+        (L00, L01, L02), (L10, L11, L12), (L20, L21, L22) = velocity_gradient_i(B1, B2, B3, B4, B5, B6,
+                                                                               G1, G2, G3, G4, G5, G6, vol_mid)
         _st3(w, _E, c, L00 * dt, L11 * dt, L22 * dt)
         _st3(w, _E + 3, c, 0.5 * (L01 + L10) * dt, 0.5 * (L12 + L21) * dt, 0.5 * (L20 + L02) * dt)
         q = _cayley_t(0.5 * (L21 - L12) * dt, 0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
@@ -282,51 +301,18 @@ def _materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, 
 def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
     """SIMD: work increments and bulk viscosity, end-of-step geometry, FB hourglass forces, nodal forces,
     the Jacobian bound and the point's stable time step."""
-    c1 = 1.0 / 64.0
-    c2 = 1.0 / 192.0
-    strained = dt > 0.0
-    # Tuples must not cross branches here (a phi of tuples stops the vectoriser), so the first call
-    # (dt = 0) runs the same arithmetic on neutral rows; this divisor keeps tr_d = 0 / 1 finite then.
-    dt_divisor = dt if strained else 1.0
     for c in range(nb):
-        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(
-            _ld3(w, _X, c), _ld3(w, _X + 3, c), _ld3(w, _X + 6, c), _ld3(w, _X + 9, c),
-            _ld3(w, _X + 12, c), _ld3(w, _X + 15, c), _ld3(w, _X + 18, c), _ld3(w, _X + 21, c))
-        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(
-            _ld3(w, _V, c), _ld3(w, _V + 3, c), _ld3(w, _V + 6, c), _ld3(w, _V + 9, c),
-            _ld3(w, _V + 12, c), _ld3(w, _V + 15, c), _ld3(w, _V + 18, c), _ld3(w, _V + 21, c))
+        A0, A1, A2, A3, A4, A5, A6, A7 = _walsh_rows(w, c, _X)
+        B0, B1, B2, B3, B4, B5, B6, B7 = _walsh_rows(w, c, _V)
         rho = _get(w, _RHO, c)
         v0 = _get(w, _VOL0, c)
         modulus = _get(w, _MOD, c)
         s0, s1, s2 = _ld3(w, _S, c)
         s3, s4, s5 = _ld3(w, _S + 3, c)
         # work and bulk viscosity of the step (all zero on the first call, dt = 0: see _unstrained_rows)
-        r0, r1, r2 = _ld3(w, _SR, c)
-        r3, r4, r5 = _ld3(w, _SR + 3, c)
-        e0, e1, e2 = _ld3(w, _E, c)
-        e3, e4, e5 = _ld3(w, _E + 3, c)
-        vol_mid = _get(w, _VMID, c)
-        elem_length = _get(w, _LEN, c)
-        de = 0.5 * ((r0 + s0) * e0 + (r1 + s1) * e1 + (r2 + s2) * e2
-                    + 2.0 * ((r3 + s3) * e3 + (r4 + s4) * e4 + (r5 + s5) * e5))
-        tr_d = (e0 + e1 + e2) / dt_divisor
-        rho_mid = rho * v0 / vol_mid if v0 > 0.0 else rho
-        cq = np.sqrt(modulus / rho)
-        q_comp = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * cq * tr_d)
-        q = q_comp if tr_d < 0.0 else 0.0
-        d_int = de * vol_mid
-        q_old = _get(w, _MEM + 12, c)
-        d_bv = -0.5 * (q_old + q) * tr_d * dt * vol_mid
-        _set(w, _MEM + 12, c, q if strained else q_old)
-        # end-of-step dV/dA (fecrk.fe.volume_derivatives_t, written out)
-        G1 = _comb_t(c1, cross_t(A2, A3), -c2, cross_t(A5, A6))
-        G2 = _comb_t(c1, cross_t(A3, A1), c2, cross_t(A4, A6))
-        G3 = _comb_t(c1, cross_t(A1, A2), -c2, cross_t(A4, A5))
-        G4 = _comb_t(c2, cross_t(A6, A2), -c2, cross_t(A5, A3))
-        G5 = _comb_t(c2, cross_t(A1, A6), c2, cross_t(A4, A3))
-        G6 = _comb_t(c2, cross_t(A5, A1), c2, cross_t(A2, A4))
-        vol = (((((_dot_t(A1, G1) + _dot_t(A2, G2)) + _dot_t(A3, G3)) + _dot_t(A4, G4)) + _dot_t(A5, G5))
-               + _dot_t(A6, G6)) / 3.0
+        q, tr_d, d_int, d_bv = work_and_bulk_viscosity(w, c, dt, bulk_quadratic, bulk_linear)
+        # end-of-step dV/dA and the exact volume
+        G1, G2, G3, G4, G5, G6, vol = volume_derivatives_i(A1, A2, A3, A4, A5, A6)
         # fecrk.fe.jacobian_surely_positive_t, written out
         r23 = cross_t(A2, A3)
         bound = (distortion_row_t(r23, A4, A5, A6, A7) + distortion_row_t(cross_t(A3, A1), A4, A5, A6, A7)
@@ -370,12 +356,8 @@ def hourglass_forces_batch(w, nb, hg_coefficient):
     the cell volume, _POW the mean power and _DTHG the viscous step limit. The arithmetic of
     :func:`_forces_batch` with zero stress, so the same results bit for bit."""
     for c in range(nb):
-        A0, A1, A2, A3, A4, A5, A6, A7 = walsh_forward_t(
-            _ld3(w, _X, c), _ld3(w, _X + 3, c), _ld3(w, _X + 6, c), _ld3(w, _X + 9, c),
-            _ld3(w, _X + 12, c), _ld3(w, _X + 15, c), _ld3(w, _X + 18, c), _ld3(w, _X + 21, c))
-        B0, B1, B2, B3, B4, B5, B6, B7 = walsh_forward_t(
-            _ld3(w, _V, c), _ld3(w, _V + 3, c), _ld3(w, _V + 6, c), _ld3(w, _V + 9, c),
-            _ld3(w, _V + 12, c), _ld3(w, _V + 15, c), _ld3(w, _V + 18, c), _ld3(w, _V + 21, c))
+        A0, A1, A2, A3, A4, A5, A6, A7 = _walsh_rows(w, c, _X)
+        B0, B1, B2, B3, B4, B5, B6, B7 = _walsh_rows(w, c, _V)
         G1, G2, G3, G4, G5, G6, vol = volume_derivatives_i(A1, A2, A3, A4, A5, A6)
         rho = _get(w, _RHO, c)
         c_wave = np.sqrt(_get(w, _MOD, c) / rho)
@@ -403,16 +385,7 @@ def _hourglass_nodal(w, c, A, B, G, vol, rho, v0, c_wave, hg_coefficient, M):
     G1, G2, G3, G4, G5, G6 = G
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = M
     # hourglass (a_h = 0 switches it off): rates q_k = Bv_k - (grad v) A_k at the end-of-step geometry
-    inv = 1.0 / vol
-    L0 = (_grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 0, inv),
-          _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 1, inv),
-          _grad_row(B1[0], B2[0], B3[0], B4[0], B5[0], B6[0], G1, G2, G3, G4, G5, G6, 2, inv))
-    L1 = (_grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 0, inv),
-          _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 1, inv),
-          _grad_row(B1[1], B2[1], B3[1], B4[1], B5[1], B6[1], G1, G2, G3, G4, G5, G6, 2, inv))
-    L2 = (_grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 0, inv),
-          _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 1, inv),
-          _grad_row(B1[2], B2[2], B3[2], B4[2], B5[2], B6[2], G1, G2, G3, G4, G5, G6, 2, inv))
+    L0, L1, L2 = velocity_gradient_i(B1, B2, B3, B4, B5, B6, G1, G2, G3, G4, G5, G6, vol)
     rho_cur = rho * v0 / vol if v0 > 0.0 else rho
     vol_length = cbrt_s(vol)
     a_h = 0.25 * hg_coefficient * rho_cur * c_wave * (vol_length * vol_length)

@@ -79,7 +79,7 @@ from fecrk.forces import (_DBV, _DINT, _E, _F, _KFAIL, _LAM, _LEN, _MEM, _MOD, _
                           FAIL_VOLUME, SCRATCH_SIZE, _cayley_t, _elastic_batch, _get, _ld3, _materials_batch,
                           _q_times_s_t, _set, _st3, _t_times_qt_t, _unstrained_rows, hourglass_batch,
                           hourglass_cell_volume, hourglass_forces_batch, hourglass_scatter, point_time_step,
-                          rotate_stress_t)
+                          rotate_stress_t, work_and_bulk_viscosity)
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.dispatch import material_update
 
@@ -451,31 +451,13 @@ def _rows8_kinematics(w, nb, dt):
 def _rows8_forces(w, nb, dt, bulk_quadratic, bulk_linear):
     """SIMD: work and bulk viscosity, end-of-step J and F^-1, P = J V0 (sigma - qI) F^-T, the row forces
     P dPsi/dX into rows _F and the time-step sums of g = dPsi/dX . F^-1 (pass 2 of the scalar loop)."""
-    strained = dt > 0.0
-    dt_divisor = dt if strained else 1.0      # the first call (dt = 0) runs on neutral rows: tr_d = 0
     for c in range(nb):
-        rho = _get(w, _RHO, c)
         v0 = _get(w, _VOL0, c)
-        modulus = _get(w, _MOD, c)
         s0, s1, s2 = _ld3(w, _S, c)
         s3, s4, s5 = _ld3(w, _S + 3, c)
-        r0, r1, r2 = _ld3(w, _SR, c)
-        r3, r4, r5 = _ld3(w, _SR + 3, c)
-        e0, e1, e2 = _ld3(w, _E, c)
-        e3, e4, e5 = _ld3(w, _E + 3, c)
-        vol_mid = _get(w, _VMID, c)
-        elem_length = _get(w, _LEN, c)
-        de = 0.5 * ((r0 + s0) * e0 + (r1 + s1) * e1 + (r2 + s2) * e2
-                    + 2.0 * ((r3 + s3) * e3 + (r4 + s4) * e4 + (r5 + s5) * e5))
-        tr_d = (e0 + e1 + e2) / dt_divisor
-        cq = np.sqrt(modulus / rho)
-        rho_mid = rho * v0 / vol_mid
-        q_comp = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * cq * tr_d)
-        q = q_comp if tr_d < 0.0 else 0.0
-        q_old = _get(w, _MEM + 12, c)
-        _set(w, _DINT, c, de * vol_mid)
-        _set(w, _DBV, c, -0.5 * (q_old + q) * tr_d * dt * vol_mid)
-        _set(w, _MEM + 12, c, q if strained else q_old)
+        q, tr_d, d_int, d_bv = work_and_bulk_viscosity(w, c, dt, bulk_quadratic, bulk_linear)
+        _set(w, _DINT, c, d_int)
+        _set(w, _DBV, c, d_bv)
         # end of step: J and F^-1 (branch free, as above), P = J V0 (sigma - qI) F^-T
         f00, f01, f02 = _ld3(w, _FF, c)
         f10, f11, f12 = _ld3(w, _FF + 3, c)
