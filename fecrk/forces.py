@@ -220,6 +220,27 @@ def work_and_bulk_viscosity(w, c, dt, bulk_quadratic, bulk_linear):
     return q, tr_d, de * vol_mid, -0.5 * (q_old + q) * tr_d * dt * vol_mid
 
 
+@numba.njit(cache=True, inline="always")
+def strain_and_rotation(w, c, L, dt, vol_mid):
+    """From the mid-step velocity gradient ``L`` (row-major 9-tuple, 1/s) of lane ``c``: the strain
+    increment D dt into rows _E, the Hughes-Winget rotation of the stress in rows _S (also kept in _SR),
+    the mid-step volume and length, and the failure flag of a non-positive volume. Inlined into SIMD loops."""
+    L00, L01, L02, L10, L11, L12, L20, L21, L22 = L
+    _st3(w, _E, c, L00 * dt, L11 * dt, L22 * dt)
+    _st3(w, _E + 3, c, 0.5 * (L01 + L10) * dt, 0.5 * (L12 + L21) * dt, 0.5 * (L20 + L02) * dt)
+    q = _cayley_t(0.5 * (L21 - L12) * dt, 0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
+    s00, s11, s22 = _ld3(w, _S, c)
+    s01, s12, s20 = _ld3(w, _S + 3, c)
+    r = _t_times_qt_t(_q_times_s_t(q, s00, s11, s22, s01, s12, s20), q)
+    _st3(w, _S, c, r[0], r[1], r[2])
+    _st3(w, _S + 3, c, r[3], r[4], r[5])
+    _st3(w, _SR, c, r[0], r[1], r[2])
+    _st3(w, _SR + 3, c, r[3], r[4], r[5])
+    _set(w, _VMID, c, vol_mid)
+    _set(w, _LEN, c, cbrt_s(vol_mid))
+    _set(w, _KFAIL, c, 0.0 if vol_mid > 0.0 else 1.0)
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _kinematics(w, nb, dt):
     """SIMD: mid-step volume and velocity gradient, strain increment, Hughes-Winget rotation of the stress."""
@@ -236,19 +257,7 @@ def _kinematics(w, nb, dt):
         G1, G2, G3, G4, G5, G6, vol_mid = volume_derivatives_i(M1, M2, M3, M4, M5, M6)
         (L00, L01, L02), (L10, L11, L12), (L20, L21, L22) = velocity_gradient_i(B1, B2, B3, B4, B5, B6,
                                                                                G1, G2, G3, G4, G5, G6, vol_mid)
-        _st3(w, _E, c, L00 * dt, L11 * dt, L22 * dt)
-        _st3(w, _E + 3, c, 0.5 * (L01 + L10) * dt, 0.5 * (L12 + L21) * dt, 0.5 * (L20 + L02) * dt)
-        q = _cayley_t(0.5 * (L21 - L12) * dt, 0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
-        s00, s11, s22 = _ld3(w, _S, c)
-        s01, s12, s20 = _ld3(w, _S + 3, c)
-        r = _t_times_qt_t(_q_times_s_t(q, s00, s11, s22, s01, s12, s20), q)
-        _st3(w, _S, c, r[0], r[1], r[2])
-        _st3(w, _S + 3, c, r[3], r[4], r[5])
-        _st3(w, _SR, c, r[0], r[1], r[2])
-        _st3(w, _SR + 3, c, r[3], r[4], r[5])
-        _set(w, _VMID, c, vol_mid)
-        _set(w, _LEN, c, cbrt_s(vol_mid))
-        _set(w, _KFAIL, c, 0.0 if vol_mid > 0.0 else 1.0)
+        strain_and_rotation(w, c, (L00, L01, L02, L10, L11, L12, L20, L21, L22), dt, vol_mid)
 
 
 @numba.njit(cache=True)

@@ -74,12 +74,11 @@ import numba
 import numpy as np
 
 from fecrk.fe import cbrt_s, volume_gradients
-from fecrk.forces import (_DBV, _DINT, _E, _F, _KFAIL, _LAM, _LEN, _MEM, _MOD, _MU, _RHO, _S, _SR, _V,  # noqa: F401
-                          _VMID, _VOL, _VOL0, _X, BATCH, FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE,
-                          FAIL_VOLUME, SCRATCH_SIZE, _cayley_t, _elastic_batch, _get, _ld3, _materials_batch,
-                          _q_times_s_t, _set, _st3, _t_times_qt_t, _unstrained_rows, hourglass_batch,
-                          hourglass_cell_volume, hourglass_forces_batch, hourglass_scatter, point_time_step,
-                          rotate_stress_t, work_and_bulk_viscosity)
+from fecrk.forces import (FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE, FAIL_VOLUME)  # noqa: F401 (re-exported)
+from fecrk.forces import (_DBV, _DINT, _E, _F, _KFAIL, _LAM, _MEM, _MOD, _MU, _RHO, _S, _V, _VOL, _VOL0, _X, BATCH,
+                          SCRATCH_SIZE, _elastic_batch, _get, _ld3, _materials_batch, _set, _st3, _unstrained_rows,
+                          hourglass_batch, hourglass_cell_volume, hourglass_forces_batch, hourglass_scatter,
+                          point_time_step, rotate_stress_t, strain_and_rotation, work_and_bulk_viscosity)
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.dispatch import material_update
 
@@ -431,20 +430,8 @@ def _rows8_kinematics(w, nb, dt):
         _st3(w, _LG, c, L00, L01, L02)
         _st3(w, _LG + 3, c, L10, L11, L12)
         _st3(w, _LG + 6, c, L20, L21, L22)
-        _st3(w, _E, c, L00 * dt, L11 * dt, L22 * dt)
-        _st3(w, _E + 3, c, 0.5 * (L01 + L10) * dt, 0.5 * (L12 + L21) * dt, 0.5 * (L20 + L02) * dt)
-        q = _cayley_t(0.5 * (L21 - L12) * dt, 0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
-        t00, t11, t22 = _ld3(w, _S, c)
-        t01, t12, t20 = _ld3(w, _S + 3, c)
-        rot = _t_times_qt_t(_q_times_s_t(q, t00, t11, t22, t01, t12, t20), q)
-        _st3(w, _S, c, rot[0], rot[1], rot[2])
-        _st3(w, _S + 3, c, rot[3], rot[4], rot[5])
-        _st3(w, _SR, c, rot[0], rot[1], rot[2])
-        _st3(w, _SR + 3, c, rot[3], rot[4], rot[5])
-        vol_mid = j_mid * _get(w, _VOL0, c)
-        _set(w, _VMID, c, vol_mid)
-        _set(w, _LEN, c, cbrt_s(vol_mid))
-        _set(w, _KFAIL, c, 0.0 if j_mid > 0.0 else 1.0)
+        # J_mid > 0 exactly when J_mid V0 > 0 (V0 > 0): the same failure flag as the loop's
+        strain_and_rotation(w, c, (L00, L01, L02, L10, L11, L12, L20, L21, L22), dt, j_mid * _get(w, _VOL0, c))
 
 
 @numba.njit(cache=True, error_model="numpy")
