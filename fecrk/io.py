@@ -500,7 +500,8 @@ class ParticleOutput:
             mesh = meshio.Mesh(allp[order], [("vertex", np.arange(n, dtype=np.int64)[:, None])],
                                point_data=point_data)
             tmp = self.dir / f".{fname}.tmp.vtu"
-            meshio.write(tmp, mesh, file_format="vtu")
+            # raw binary, not zlib: 1.4 ms instead of 5.3 ms for 900 points, inside the time loop
+            meshio.write(tmp, mesh, file_format="vtu", compression=None)
             os.replace(tmp, self.dir / fname)
             self._write_pvd(self.entries + [(float(t), f"{self.dir.name}/{fname}")])
             return None
