@@ -70,6 +70,8 @@ Kernels take the tuples of :mod:`fecrk.forces`: ``geometry = (cells, x, v)``,
 """
 from __future__ import annotations
 
+import types
+
 import numba
 import numpy as np
 
@@ -280,6 +282,90 @@ def _det_inv_t(f00, f01, f02, f10, f11, f12, f20, f21, f22):
     return (det, c00 * r, (f02 * f21 - f01 * f22) * r, (f01 * f12 - f02 * f11) * r,
             c01 * r, (f00 * f22 - f02 * f20) * r, (f02 * f10 - f00 * f12) * r,
             c02 * r, (f01 * f20 - f00 * f21) * r, (f00 * f11 - f01 * f10) * r)
+
+
+# ---- Row sums of the point-by-point loop -----------------------------------------------------------
+#
+# Each is one Python function compiled twice: in the row's order (rows of up to LONG_ROW entries, so that
+# they equal the SIMD batch path bit for bit), and with reassociation allowed (``fastmath`` reassoc,
+# contract) for longer rows, where LLVM then vectorises the sums over the row's entries (4 at a time,
+# the node coordinates gathered): the wide supports' rows of 27-125 entries. The long variant differs
+# from the ordered one by round-off only.
+
+#: Rows longer than this take the vectorised (reassociated) row sums
+LONG_ROW = ROW8
+_FAST_SUMS = {"reassoc", "nsz", "contract"}
+
+
+def _row_deformation_py(nodes, dpsi_dX, x, v, k0, k1):
+    """F = sum_m x_m (x) dPsi_m/dX and S = sum_m v_m (x) dPsi_m/dX over entries k0..k1 (9-tuples)."""
+    f00 = f01 = f02 = f10 = f11 = f12 = f20 = f21 = f22 = 0.0
+    s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
+    for m in range(numba.uint64(k0), numba.uint64(k1)):
+        I = numba.uint64(nodes[m])
+        d0 = dpsi_dX[m, numba.uint64(0)]
+        d1 = dpsi_dX[m, numba.uint64(1)]
+        d2 = dpsi_dX[m, numba.uint64(2)]
+        xi = x[I, numba.uint64(0)]
+        f00 += xi * d0
+        f01 += xi * d1
+        f02 += xi * d2
+        xi = x[I, numba.uint64(1)]
+        f10 += xi * d0
+        f11 += xi * d1
+        f12 += xi * d2
+        xi = x[I, numba.uint64(2)]
+        f20 += xi * d0
+        f21 += xi * d1
+        f22 += xi * d2
+        vi = v[I, numba.uint64(0)]
+        s00 += vi * d0
+        s01 += vi * d1
+        s02 += vi * d2
+        vi = v[I, numba.uint64(1)]
+        s10 += vi * d0
+        s11 += vi * d1
+        s12 += vi * d2
+        vi = v[I, numba.uint64(2)]
+        s20 += vi * d0
+        s21 += vi * d1
+        s22 += vi * d2
+    return (f00, f01, f02, f10, f11, f12, f20, f21, f22), (s00, s01, s02, s10, s11, s12, s20, s21, s22)
+
+
+def _row_step_sums_py(dpsi_dX, k0, k1, Finv):
+    """Time-step sums of g_m = dPsi_m/dX . F^-1 over entries k0..k1: (g00, g11, g22, g01, g12, g02, l1)."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = Finv
+    g00 = g11 = g22 = g01 = g12 = g02 = 0.0
+    l1 = 0.0
+    for m in range(numba.uint64(k0), numba.uint64(k1)):
+        d0 = dpsi_dX[m, numba.uint64(0)]
+        d1 = dpsi_dX[m, numba.uint64(1)]
+        d2 = dpsi_dX[m, numba.uint64(2)]
+        u0 = d0 * a00 + d1 * a10 + d2 * a20
+        u1 = d0 * a01 + d1 * a11 + d2 * a21
+        u2 = d0 * a02 + d1 * a12 + d2 * a22
+        g00 += u0 * u0
+        g11 += u1 * u1
+        g22 += u2 * u2
+        g01 += u0 * u1
+        g12 += u1 * u2
+        g02 += u0 * u2
+        l1 += np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    return g00, g11, g22, g01, g12, g02, l1
+
+
+def _ordered_and_long(py_func):
+    """The two compilations of ``py_func``. The long one compiles a copy under its own name: numba's cache
+    files are named by the function, not by its flags, so one name would load the other's code."""
+    copy = types.FunctionType(py_func.__code__, py_func.__globals__, py_func.__name__ + "_long",
+                              py_func.__defaults__, py_func.__closure__)
+    copy.__qualname__ = py_func.__qualname__ + "_long"
+    return numba.njit(cache=True)(py_func), numba.njit(cache=True, fastmath=_FAST_SUMS)(copy)
+
+
+_row_deformation, _row_deformation_long = _ordered_and_long(_row_deformation_py)
+_row_step_sums, _row_step_sums_long = _ordered_and_long(_row_step_sums_py)
 
 
 # ---- 8-node rows in SIMD batches ----------------------------------------------------------------
@@ -586,37 +672,12 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                 part = point_part[p]
                 rho = density[part]
                 # ---- pass 1: F (end of step) and S = sum v (x) dPsi/dX, one gather of x and v
-                f00 = f01 = f02 = f10 = f11 = f12 = f20 = f21 = f22 = 0.0
-                s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
-                for m in range(k0, k1):
-                    I = nodes[m]
-                    d0 = dpsi_dX[m, 0]
-                    d1 = dpsi_dX[m, 1]
-                    d2 = dpsi_dX[m, 2]
-                    xi = x[I, 0]
-                    f00 += xi * d0
-                    f01 += xi * d1
-                    f02 += xi * d2
-                    xi = x[I, 1]
-                    f10 += xi * d0
-                    f11 += xi * d1
-                    f12 += xi * d2
-                    xi = x[I, 2]
-                    f20 += xi * d0
-                    f21 += xi * d1
-                    f22 += xi * d2
-                    vi = v[I, 0]
-                    s00 += vi * d0
-                    s01 += vi * d1
-                    s02 += vi * d2
-                    vi = v[I, 1]
-                    s10 += vi * d0
-                    s11 += vi * d1
-                    s12 += vi * d2
-                    vi = v[I, 2]
-                    s20 += vi * d0
-                    s21 += vi * d1
-                    s22 += vi * d2
+                if k1 - k0 > LONG_ROW:
+                    F, S = _row_deformation_long(nodes, dpsi_dX, x, v, k0, k1)
+                else:
+                    F, S = _row_deformation(nodes, dpsi_dX, x, v, k0, k1)
+                f00, f01, f02, f10, f11, f12, f20, f21, f22 = F
+                s00, s01, s02, s10, s11, s12, s20, s21, s22 = S
                 d_int = 0.0
                 d_bv = 0.0
                 q = 0.0
@@ -712,8 +773,6 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                 P21 = szx * a10 + syz * a11 + szz * a12
                 P22 = szx * a20 + syz * a21 + szz * a22
                 # ---- pass 2: scatter f_I = P dPsi_I/dX; time-step sums of g_I = dPsi_I/dX . F^-1
-                g00 = g11 = g22 = g01 = g12 = g02 = 0.0
-                l1 = 0.0
                 for m in range(k0, k1):
                     I = nodes[m]
                     d0 = dpsi_dX[m, 0]
@@ -722,16 +781,11 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                     force[I, 0] += P00 * d0 + P01 * d1 + P02 * d2
                     force[I, 1] += P10 * d0 + P11 * d1 + P12 * d2
                     force[I, 2] += P20 * d0 + P21 * d1 + P22 * d2
-                    u0 = d0 * a00 + d1 * a10 + d2 * a20
-                    u1 = d0 * a01 + d1 * a11 + d2 * a21
-                    u2 = d0 * a02 + d1 * a12 + d2 * a22
-                    g00 += u0 * u0
-                    g11 += u1 * u1
-                    g22 += u2 * u2
-                    g01 += u0 * u1
-                    g12 += u1 * u2
-                    g02 += u0 * u2
-                    l1 += np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+                Finv = (a00, a01, a02, a10, a11, a12, a20, a21, a22)
+                if k1 - k0 > LONG_ROW:
+                    g00, g11, g22, g01, g12, g02, l1 = _row_step_sums_long(dpsi_dX, k0, k1, Finv)
+                else:
+                    g00, g11, g22, g01, g12, g02, l1 = _row_step_sums(dpsi_dX, k0, k1, Finv)
                 g_rows[0 * BATCH + lane] = g00
                 g_rows[1 * BATCH + lane] = g11
                 g_rows[2 * BATCH + lane] = g22

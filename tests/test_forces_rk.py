@@ -224,6 +224,36 @@ def test_max_eigenvalue_upper_bound_is_tight_and_never_below():
     assert frk.sym3_max_eigenvalue_upper(2.0, 5.0, 3.0, 0.0, 0.0, 0.0) == 5.0
 
 
+@pytest.mark.parametrize("length", [8, 27, 125])
+def test_long_row_sums_equal_ordered_sums_to_round_off(length):
+    """The reassociated (vectorised) row sums of long rows equal the ordered ones and numpy to round-off;
+    the two are separate compilations (numba caches by function name, so a shared name would mix them)."""
+    rng = np.random.default_rng(length)
+    n_nodes = 200
+    x = rng.standard_normal((n_nodes, 3))
+    v = rng.standard_normal((n_nodes, 3))
+    nodes = rng.permutation(n_nodes)[:length + 5].astype(np.int32)
+    dpsi = rng.standard_normal((length + 5, 3))
+    k0, k1 = 3, 3 + length
+    F_ref = x[nodes[k0:k1]].T @ dpsi[k0:k1]
+    S_ref = v[nodes[k0:k1]].T @ dpsi[k0:k1]
+    for fn in (frk._row_deformation, frk._row_deformation_long):
+        F, S = fn(nodes, dpsi, x, v, k0, k1)
+        np.testing.assert_allclose(np.reshape(F, (3, 3)), F_ref, rtol=0, atol=1e-13 * np.abs(F_ref).max())
+        np.testing.assert_allclose(np.reshape(S, (3, 3)), S_ref, rtol=0, atol=1e-13 * np.abs(S_ref).max())
+    Finv = tuple(np.linalg.inv(np.eye(3) + 0.2 * rng.standard_normal((3, 3))).ravel())
+    g = dpsi[k0:k1] @ np.reshape(Finv, (3, 3))
+    G = g.T @ g
+    ref = (G[0, 0], G[1, 1], G[2, 2], G[0, 1], G[1, 2], G[0, 2], np.linalg.norm(g, axis=1).sum())
+    ordered = frk._row_step_sums(dpsi, k0, k1, Finv)
+    long = frk._row_step_sums_long(dpsi, k0, k1, Finv)
+    np.testing.assert_allclose(ordered, ref, rtol=1e-13)
+    np.testing.assert_allclose(long, ref, rtol=1e-13)
+    assert "fastmath" in frk._row_step_sums_long.targetoptions
+    assert "fastmath" not in frk._row_step_sums.targetoptions
+    assert frk._row_step_sums_long.py_func.__qualname__ != frk._row_step_sums.py_func.__qualname__
+
+
 @pytest.mark.parametrize("tr_d", [0.0, 3.0, -40.0, -4e4])
 def test_step_exceeds_agrees_with_point_time_step(tr_d):
     """The sqrt-free test step >= D is point_time_step(...) >= D, away from a 1e-12 band at equality."""
