@@ -246,6 +246,64 @@ def test_rotated_strain_path_gives_same_invariants():
     assert np.allclose(q @ _to_tensor(s_a) @ q.T, _to_tensor(s_b), rtol=0, atol=1e-8 * FC)
 
 
+# --- return map -------------------------------------------------------------------------------------
+def test_failure_slope_matches_central_difference(mat):
+    """The analytic dy/dp that sets the dilatancy equals a central difference of the failure surface
+    (away from the surfaces' kinks, where the one-sided slopes differ), in tension, on every branch of
+    psi(p), hardening and softening, with and without a DIF."""
+    from fecrk.materials import kcc
+    P = mat.params
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(4000):
+        p = rng.uniform(-mat.ft, 12.0 * mat.fc)
+        lam = rng.choice([0.0, rng.uniform(0.0, mat.lambda_m), rng.uniform(mat.lambda_m, 3.0 * P[kcc.P_LAM + 12])])
+        cos_t = rng.uniform(0.5, 1.0)
+        rf = rng.choice([1.0, rng.uniform(1.0, 3.0)])
+        h = 1e-6 * (abs(p) + mat.ft)
+        y0, yl, yr = (kcc._failure(P, q, lam, cos_t, rf) for q in (p, p - h, p + h))
+        left, right = (y0 - yl) / h, (yr - y0) / h
+        if abs(left - right) > 1e-4 * (abs(left) + abs(right) + 1e-3):
+            continue
+        checked += 1
+        assert kcc._failure_slope(P, p, lam, cos_t, rf) == pytest.approx((yr - yl) / (2 * h), rel=1e-7, abs=1e-9)
+    assert checked > 3000
+
+
+@pytest.mark.parametrize("size", [1e-5, 3e-4, 3e-3])
+def test_plastic_states_lie_on_the_failure_surface(mat, size):
+    """After a plastic update sqrt(3 J2) = y(p, lambda, theta) to the return map's tolerance, for explicit-size
+    increments (one Newton and one secant step) and for large ones that cross nodes of the damage table
+    (the bracketing walk); lambda never decreases."""
+    from fecrk.materials import kcc
+    P = mat.params
+    rng = np.random.default_rng(2)
+    r = run_path(mat, "uuc", steps=300, return_states=True)
+    states = rng.choice(len(r["lambda"]), 300)
+    plastic = 0
+    for i in states:
+        s, h = r["_stress"][i].copy(), r["_history"][i].copy()
+        lam0 = h[0]
+        d = size * np.array([0.2, 0.2, -1.0, 0, 0, 0]) + 0.1 * size * rng.standard_normal(6)
+        kcc_update(P, s, h, d, 1e-6, 0.05)
+        assert h[0] >= lam0
+        if h[3] == r["_history"][i][3]:
+            continue                                    # elastic step
+        plastic += 1
+        dev = s.copy()
+        pressure = -(s[0] + s[1] + s[2]) / 3.0
+        dev[:3] += pressure
+        j2 = 0.5 * (dev[0] ** 2 + dev[1] ** 2 + dev[2] ** 2) + dev[3] ** 2 + dev[4] ** 2 + dev[5] ** 2
+        q = math.sqrt(3.0 * j2)
+        if q == 0.0:
+            continue
+        j3 = np.linalg.det(_to_tensor(dev))
+        cos_t = math.cos(math.acos(min(1.0, max(-1.0, 1.5 * math.sqrt(3.0) * j3 / j2 ** 1.5))) / 3.0)
+        y = kcc._failure(P, pressure, h[0], cos_t, 1.0)
+        assert q == pytest.approx(y, rel=1e-6, abs=1e-6 * mat.ft)
+    assert plastic > 150
+
+
 # --- optional regularisation ----------------------------------------------------------------------------
 @pytest.mark.parametrize("h", [0.02, 0.05])
 def test_fracture_energy_regularisation(h):

@@ -6,24 +6,14 @@ import numba
 from fecrk.materials.base import KIND_ELASTIC, KIND_KCC
 from fecrk.materials.elastic import elastic_update
 
-try:
-    from fecrk.materials.kcc import kcc_update
-except ImportError:  # NOTE: the KCC model is optional while it is being written
-    kcc_update = None
+from fecrk.materials.kcc import kcc_update
 
-if kcc_update is None:
-    @numba.njit(cache=True)
-    def material_update(kind, params, stress, history, deps, dt, elem_length):
-        """Call the update of material ``kind``; returns the constrained modulus (Pa)."""
-        if kind == KIND_ELASTIC:
-            return elastic_update(params, stress, history, deps, dt, elem_length)
-        return -1.0
-else:
-    @numba.njit(cache=True)
-    def material_update(kind, params, stress, history, deps, dt, elem_length):
-        """Call the update of material ``kind``; returns the constrained modulus (Pa)."""
-        if kind == KIND_ELASTIC:
-            return elastic_update(params, stress, history, deps, dt, elem_length)
-        elif kind == KIND_KCC:
-            return kcc_update(params, stress, history, deps, dt, elem_length)
-        return -1.0
+
+@numba.njit(cache=True)
+def material_update(kind, params, stress, history, deps, dt, elem_length):
+    """Call the update of material ``kind``; returns the constrained modulus (Pa)."""
+    if kind == KIND_ELASTIC:
+        return elastic_update(params, stress, history, deps, dt, elem_length)
+    elif kind == KIND_KCC:
+        return kcc_update(params, stress, history, deps, dt, elem_length)
+    return -1.0

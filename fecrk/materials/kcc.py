@@ -161,6 +161,19 @@ def _eta_of_lambda(params, lam):
 
 
 @numba.njit(cache=True)
+def _eta_slope(params, lam):
+    """d eta/d lambda of the 13-pair table at lambda (the slope of the segment holding it; 0 beyond its ends)."""
+    if lam < params[P_LAM]:
+        return 0.0
+    for k in range(N_DAMAGE - 1):
+        la = params[P_LAM + k]
+        lb = params[P_LAM + k + 1]
+        if lam < lb:
+            return (params[P_ETA + k + 1] - params[P_ETA + k]) / (lb - la)
+    return 0.0
+
+
+@numba.njit(cache=True)
 def _eos(params, eps, eps_min):
     """Tabulated compaction EOS.
 
@@ -190,6 +203,18 @@ def _eos(params, eps, eps_min):
     kmod = ka + t * (params[P_EOS_K + k + 1] - ka)
     p = p_load - kmod * (eps - eps_min)
     return p, kmod, eps_min
+
+
+@numba.njit(cache=True)
+def _eos_loading_modulus(params, eps_min):
+    """-dp/d eps (Pa) of the EOS loading curve at the most compacted strain eps_min (its segment's slope)."""
+    k = 0
+    for j in range(N_EOS - 1):
+        k = j
+        if eps_min >= params[P_EOS_EPS + j + 1]:
+            break
+    return ((params[P_EOS_P + k + 1] - params[P_EOS_P + k])
+            / (params[P_EOS_EPS + k] - params[P_EOS_EPS + k + 1]))
 
 
 @numba.njit(cache=True)
@@ -340,6 +365,110 @@ def _failure(params, p, lam, cos_t, rf):
 
 
 @numba.njit(cache=True)
+def _psi_slope(params, ps):
+    """d psi/d p of :func:`_psi` (the slope of the segment holding ps)."""
+    fc = params[P_FC]
+    if ps <= 0.0:
+        return 0.0
+    p1 = fc / 3.0
+    if ps <= p1:
+        return (params[P_PSI_1] - 0.5) / p1
+    pb = 2.0 * params[P_ALPHA] * fc / 3.0
+    if ps <= pb:
+        return (params[P_PSI_B] - params[P_PSI_1]) / (pb - p1)
+    p3 = 3.0 * fc
+    if ps <= p3:
+        return (kp.PSI_AT_3FC - params[P_PSI_B]) / (p3 - pb)
+    p4 = kp.PSI_ONE_AT_P_PER_FC * fc
+    if ps < p4:
+        return (1.0 - kp.PSI_AT_3FC) / (p4 - p3)
+    return 0.0
+
+
+@numba.njit(cache=True)
+def _willam_warnke_slope(cos_t, psi):
+    """d r'/d psi of :func:`_willam_warnke` at fixed Lode angle."""
+    if psi >= 1.0:
+        return 0.0
+    c2 = cos_t * cos_t
+    a = 1.0 - psi * psi
+    da = -2.0 * psi
+    disc = 4.0 * a * c2 + 5.0 * psi * psi - 4.0 * psi
+    root = 0.0
+    droot = 0.0
+    if disc > 0.0:
+        root = math.sqrt(disc)
+        droot = (4.0 * c2 * da + 10.0 * psi - 4.0) / (2.0 * root)
+    num = 2.0 * a * cos_t + (2.0 * psi - 1.0) * root
+    dnum = 2.0 * da * cos_t + 2.0 * root + (2.0 * psi - 1.0) * droot
+    den = 4.0 * a * c2 + (1.0 - 2.0 * psi) ** 2
+    dden = 4.0 * c2 * da - 4.0 * (1.0 - 2.0 * psi)
+    return (dnum * den - num * dden) / (den * den)
+
+
+@numba.njit(cache=True)
+def _failure_slope_at(params, ps, psi, eta, hardening, cos_t, b_value):
+    """dy/dp of the failure surface at fixed lambda, Lode angle and DIF (analytic).
+
+    Args: the scaled pressure ps = p/rf, psi(ps), eta(lambda), lambda < lambda_m, cos(theta), and
+    b_value = y/(r' rf), the Lode-free unscaled surface at ps. At the surfaces' kinks the slope is the
+    one on the side the branches assign ps to.
+    """
+    fc = params[P_FC]
+    ft = params[P_FT]
+    # slopes d/dps of the Lode-free maximum, yield and residual surfaces
+    if ps >= fc / 3.0:
+        den = params[P_A1] + params[P_A2] * ps
+        d_max = params[P_A1] / (den * den)
+    elif ps >= 0.0:
+        d_max = 1.5 / psi - 1.5 * (ps + ft) / (psi * psi) * _psi_slope(params, ps)
+    else:
+        d_max = 3.0 if ps + ft > 0.0 else 0.0
+    fyc = params[P_FYC]
+    if ps >= fyc / 3.0:
+        den = params[P_A1Y] + params[P_A2Y] * ps
+        d_yield = params[P_A1Y] / (den * den)
+    elif ps >= 0.0:
+        d_yield = 3.0 * (1.0 - 1.35 * ft / fyc)
+    else:
+        d_yield = 1.35 if ps + ft > 0.0 else 0.0
+    d_res = 0.0
+    if ps > 0.0:
+        den = params[P_A1F] + params[P_A2F] * ps
+        d_res = params[P_A1F] / (den * den)
+    if hardening:
+        d_b = d_yield + eta * (d_max - d_yield)
+    elif ps < 0.0:
+        d_b = 3.0 if ps + eta * ft > 0.0 else 0.0
+    else:
+        d_b = d_res + eta * (d_max - d_res)
+    # y = rf r'(psi(ps)) B(ps), ps = p/rf
+    return (_willam_warnke(cos_t, psi) * d_b
+            + _willam_warnke_slope(cos_t, psi) * _psi_slope(params, ps) * b_value)
+
+
+@numba.njit(cache=True)
+def _near_kink(params, ps, width, eta):
+    """True if a kink of the surfaces or of psi(p) lies within ``width`` of the scaled pressure ps."""
+    fc = params[P_FC]
+    ft = params[P_FT]
+    return (abs(ps) < width or abs(ps - fc / 3.0) < width or abs(ps - params[P_FYC] / 3.0) < width
+            or abs(ps - 2.0 * params[P_ALPHA] * fc / 3.0) < width or abs(ps - 3.0 * fc) < width
+            or abs(ps - kp.PSI_ONE_AT_P_PER_FC * fc) < width or abs(ps + ft) < width
+            or abs(ps + eta * ft) < width)
+
+
+@numba.njit(cache=True)
+def _failure_slope(params, p, lam, cos_t, rf):
+    """dy/dp (-) of :func:`_failure` at fixed lambda, Lode angle and DIF."""
+    ym, yy, yr, wr, ps = _surface_set(params, p, cos_t, rf)
+    eta = _eta_of_lambda(params, lam)
+    hardening = lam < params[P_LAMBDA_M]
+    return _failure_slope_at(params, ps, _psi(params, ps), eta, hardening, cos_t,
+                             _y_of_eta(params, eta, hardening, ym, yy, yr, wr, ps) / wr)
+
+
+@numba.njit(cache=True)
 def _damage_rate(params, ps, rf, soft_t, soft_c, softening):
     """dlambda/deps_p = 1/(rf (1 + p/(rf ft))^b) (Eq. 28), times the optional crack-band factor.
 
@@ -380,64 +509,104 @@ def _residual(params, dmu, q_tr, three_g, lam0, lam_m, c_h, c_s, eps_e, eps_min,
 
 
 @numba.njit(cache=True)
-def _return_map(params, q_tr, three_g, lam0, ps_tr, eps_e, eps_min, dil, cos_t, rf, soft_t,
-                soft_c):
+def _dmu_to_lambda(lam0, lam_k, lam_m, c_h, c_s):
+    """The plastic multiplier that takes lambda from lam0 to lam_k > lam0 (inverse of _lambda_of_dmu)."""
+    if lam0 >= lam_m:
+        return (lam_k - lam0) / c_s
+    if lam_k <= lam_m:
+        return (lam_k - lam0) / c_h
+    return (lam_m - lam0) / c_h + (lam_k - lam_m) / c_s
+
+
+@numba.njit(cache=True)
+def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, c_h, c_s, f0, slope0):
     """First root dmu of q_tr - 3 G dmu = y(p(dmu), lambda(dmu)) (radial in the deviatoric plane).
 
     The pressure follows the EOS with the dilatant volume ``dil * dmu`` (dil = omega dy/dp at the trial
     state), so the return is consistent with the flow rule of Eq. 26; lambda grows with dmu at the
-    damage rate of the trial pressure. f is piecewise smooth and nearly linear between the eta-table
-    nodes, so we bracket the first sign change by walking the nodes, then use Illinois regula falsi.
+    damage rate of the trial pressure (c_h below lambda_m, c_s above). f is piecewise smooth and nearly linear between the eta-table
+    nodes. ``f0`` = f(0) > 0 and ``slope0`` ~ -f'(0) (<= 0: unknown) come from the caller's trial
+    state: a Newton step from 0 and secant steps (at most four evaluations) land on the root when they
+    stay in the first segment of the table, as an explicit step's small increment nearly always does.
+    Otherwise we bracket the first sign change by walking the table's nodes; then Illinois regula falsi.
 
     Returns:
         (dmu, lambda_new).
     """
     lam_m = params[P_LAMBDA_M]
-    c_h = _damage_rate(params, ps_tr, rf, soft_t, soft_c, False)
-    c_s = _damage_rate(params, ps_tr, rf, soft_t, soft_c, True)
     dmu_max = q_tr / three_g               # deviator fully removed: f(dmu_max) = -y <= 0
+    tol = 1e-9 * (q_tr + params[P_FT])
     a = 0.0
-    fa = _residual(params, a, q_tr, three_g, lam0, lam_m, c_h, c_s, eps_e, eps_min, dil, cos_t, rf)
+    fa = f0
     if fa <= 0.0:
         return 0.0, lam0
     b = dmu_max
     fb = 0.0
     have_fb = False
-    for k in range(N_DAMAGE):
-        lam_k = params[P_LAM + k]
-        if lam_k <= lam0:
-            continue
-        if lam0 < lam_m:
-            dmu_k = (lam_k - lam0) / c_h if lam_k <= lam_m else \
-                (lam_m - lam0) / c_h + (lam_k - lam_m) / c_s
-        else:
-            dmu_k = (lam_k - lam0) / c_s
-        if dmu_k >= dmu_max:
-            break
-        fk = _residual(params, dmu_k, q_tr, three_g, lam0, lam_m, c_h, c_s, eps_e, eps_min, dil,
-                       cos_t, rf)
-        if fk <= 0.0:
-            b = dmu_k
-            fb = fk
-            have_fb = True
-            break
-        a = dmu_k
-        fa = fk
+    if slope0 > 0.0:
+        # Newton from 0, then secant steps, while they stay inside the first segment of the table
+        segment_end = dmu_max
+        for k in range(N_DAMAGE):
+            lam_k = params[P_LAM + k]
+            if lam_k > lam0:
+                segment_end = min(segment_end, _dmu_to_lambda(lam0, lam_k, lam_m, c_h, c_s))
+                break
+        x_prev = 0.0
+        f_prev = f0
+        x = f0 / slope0
+        for _ in range(4):
+            if not (a < x < segment_end) or (have_fb and x >= b):
+                break
+            fx = _residual(params, x, q_tr, three_g, lam0, lam_m, c_h, c_s, eps_e, eps_min, dil,
+                           cos_t, rf)
+            if abs(fx) <= tol:
+                return x, _lambda_of_dmu(lam0, x, lam_m, c_h, c_s)
+            if fx > 0.0:
+                a = x
+                fa = fx
+            else:
+                b = x
+                fb = fx
+                have_fb = True
+            if fx == f_prev:
+                break
+            x_next = x - fx * (x - x_prev) / (fx - f_prev)
+            x_prev = x
+            f_prev = fx
+            x = x_next
     if not have_fb:
-        fb = _residual(params, b, q_tr, three_g, lam0, lam_m, c_h, c_s, eps_e, eps_min, dil, cos_t,
-                       rf)
-    # seed: the perfectly plastic estimate a + f(a)/3G tightens a wide bracket in one evaluation
-    x1 = a + fa / three_g
-    if a < x1 < b:
-        f1 = _residual(params, x1, q_tr, three_g, lam0, lam_m, c_h, c_s, eps_e, eps_min, dil, cos_t,
-                       rf)
-        if f1 > 0.0:
-            a = x1
-            fa = f1
-        else:
-            b = x1
-            fb = f1
-    tol = 1e-9 * (q_tr + params[P_FT])
+        for k in range(N_DAMAGE):
+            lam_k = params[P_LAM + k]
+            if lam_k <= lam0:
+                continue
+            dmu_k = _dmu_to_lambda(lam0, lam_k, lam_m, c_h, c_s)
+            if dmu_k <= a:
+                continue
+            if dmu_k >= dmu_max:
+                break
+            fk = _residual(params, dmu_k, q_tr, three_g, lam0, lam_m, c_h, c_s, eps_e, eps_min, dil,
+                           cos_t, rf)
+            if fk <= 0.0:
+                b = dmu_k
+                fb = fk
+                have_fb = True
+                break
+            a = dmu_k
+            fa = fk
+        if not have_fb:
+            fb = _residual(params, b, q_tr, three_g, lam0, lam_m, c_h, c_s, eps_e, eps_min, dil, cos_t,
+                           rf)
+        # seed: the perfectly plastic estimate a + f(a)/3G tightens a wide bracket in one evaluation
+        x1 = a + fa / three_g
+        if a < x1 < b:
+            f1 = _residual(params, x1, q_tr, three_g, lam0, lam_m, c_h, c_s, eps_e, eps_min, dil,
+                           cos_t, rf)
+            if f1 > 0.0:
+                a = x1
+                fa = f1
+            else:
+                b = x1
+                fb = f1
     side = 0
     x = b
     for _ in range(60):
@@ -535,11 +704,13 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
     elastic = False
     ps = p_tr / rf
     psi = 1.0
-    y1 = 0.0
+    y1 = ym1 = yy1 = yr1 = 0.0
     if p_tr >= p_cut:
         psi = _psi(params, ps)
-        y1 = _y_of_eta(params, eta0, lam < lam_m, rf * _max_surface(params, ps, psi),
-                       rf * _yield_surface(params, ps), rf * _residual_surface(params, ps), rf, ps)
+        ym1 = rf * _max_surface(params, ps, psi)
+        yy1 = rf * _yield_surface(params, ps)
+        yr1 = rf * _residual_surface(params, ps)
+        y1 = _y_of_eta(params, eta0, lam < lam_m, ym1, yy1, yr1, rf, ps)
         r_min = 1.0 if psi >= 1.0 else psi * (1.0 - 1e-12)   # margin: rounding of r'(theta)
         elastic = q_tr <= r_min * y1
 
@@ -568,19 +739,42 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
             c3 = min(1.0, max(-1.0, c3))
             cos_t = math.cos(math.acos(c3) / 3.0)
         # y1 (from the screen) is the surface at r' = 1; every surface is linear in r'
-        if q_tr > _willam_warnke(cos_t, psi) * y1:
+        wr1 = _willam_warnke(cos_t, psi)
+        f0 = q_tr - wr1 * y1
+        if f0 > 0.0:
             dil = 0.0
+            slope0 = 3.0 * g       # -df/ddmu at the trial state, for the return map's first step
             if params[P_OMEGA] > 0.0:
                 # dilatancy from g = sqrt(3 J2) - omega y: d eps_v^p = omega dmu dy/dp (trial state)
+                # analytic, but the central difference over +-hp within hp of a kink: it averages the
+                # two one-sided slopes, and a one-sided slope at p = 0 of a softened point made the
+                # stress-controlled uniaxial-tension path miss a step (lateral residual 9 kPa)
                 hp = 1e-4 * (abs(p_tr) + params[P_FT])
-                dy_dp = (_failure(params, p_tr + hp, lam, cos_t, rf)
-                         - _failure(params, p_tr - hp, lam, cos_t, rf)) / (2.0 * hp)
+                if _near_kink(params, ps, hp / rf, eta0):
+                    dy_dp = (_failure(params, p_tr + hp, lam, cos_t, rf)
+                             - _failure(params, p_tr - hp, lam, cos_t, rf)) / (2.0 * hp)
+                else:
+                    dy_dp = _failure_slope_at(params, ps, psi, eta0, lam < lam_m, cos_t, y1 / rf)
                 if dy_dp > 0.0:
                     dil = params[P_OMEGA] * dy_dp
+                    # the dilatant volume raises p: dp/ddmu = K dil, on the loading curve if at eps_min
+                    k_p = _eos_loading_modulus(params, eps_min) if eps_v - eps_pl <= eps_min else kmod
+                    slope0 += dy_dp * k_p * dil
+            # damage rates of the trial pressure: hardening, and softening (crack-band factor)
+            c_h = _damage_rate(params, ps, rf, 1.0, 1.0, False)
+            c_s = c_h * (_soft_scale_c(params, elem_length) if ps >= 0.0 else _soft_scale(params, elem_length))
+            hardening = lam < lam_m
+            if hardening:
+                dy_deta = ym1 - yy1
+            elif ps < 0.0:
+                dy_deta = 3.0 * rf * params[P_FT] if ps + eta0 * params[P_FT] > 0.0 else 0.0
+            else:
+                dy_deta = ym1 - yr1
+            slope0 += (wr1 * dy_deta * _eta_slope(params, lam)
+                       * (c_h if hardening else c_s))
             eps_e = eps_v - eps_pl
-            dmu, lam = _return_map(params, q_tr, 3.0 * g, lam, ps, eps_e, eps_min, dil, cos_t, rf,
-                                   _soft_scale(params, elem_length),
-                                   _soft_scale_c(params, elem_length))
+            dmu, lam = _return_map(params, q_tr, 3.0 * g, lam, eps_e, eps_min, dil, cos_t, rf, c_h, c_s,
+                                   f0, slope0)
             q_new = max(0.0, q_tr - 3.0 * g * dmu)
             scale = q_new / q_tr
             if dil > 0.0:
