@@ -6,10 +6,10 @@ hardening and softening states, slows the velocity field to a tenth (so the time
 the state), then times the solver's internal-force routine
 (``ExplicitSolver._internal_forces(dt)``: kinematics, stress rotation, material update, bulk
 viscosity, hourglass control, scatter and the stable time step of every point; the node update is
-O(nodes) and left out) over ``steps`` calls. Each timing is repeated: a warm-up call, then two timed
-runs from the same saved state; the second run is reported. The elastic reference times the same
-routine on the same mesh, geometry and velocities with :class:`LinearElastic` (E and nu of the K&C
-material). Serial (threads = 1), one rank.
+O(nodes) and left out) over ``steps`` calls. The elastic reference times the same routine on the same
+mesh, geometry and velocities with :class:`LinearElastic` (E and nu of the K&C material). After a
+warm-up call of each, timed rounds alternate the two, each from the same saved state, so that a change
+in the machine's load hits both; the best of each counts. Serial (threads = 1), one rank.
 
 Run ``python -m fecrk.bench_kcc [cells]``; it prints the result as JSON.
 """
@@ -31,22 +31,17 @@ from fecrk.solver import ExplicitSolver
 FC = 39.9e6
 
 
-def _time_forces(solver, dt, steps, repeats=2):
-    """ns per element cycle of ``steps`` calls of the internal-force routine; state restored between
-    repeats so every repeat does the same work. Returns (ns of the last repeat, ns of each repeat)."""
+def _time_forces(solver, dt, steps):
+    """ns per element cycle of ``steps`` calls of the internal-force routine, from the solver's state, which
+    is restored afterwards (so every call of this function does the same work)."""
     saved = {k: v.copy() for k, v in solver.state.arrays().items()}
-    solver._internal_forces(dt)                       # warm-up (compilation is cached on disk)
-    solver.state.restore(saved)
     n = solver.mesh.num_cells
-    times = []
-    for _ in range(repeats):
-        solver.state.restore(saved)
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            solver._internal_forces(dt)
-        times.append((time.perf_counter() - t0) * 1e9 / (steps * n))
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        solver._internal_forces(dt)
+    elapsed = time.perf_counter() - t0
     solver.state.restore(saved)
-    return times[-1], times
+    return elapsed * 1e9 / (steps * n)
 
 
 def _population(solver, lambda_m):
@@ -56,7 +51,8 @@ def _population(solver, lambda_m):
             "softening": float(np.mean(lam >= lambda_m))}
 
 
-def bench_kcc(cells: int = 20, steps: int = 50, preload_strain: float = 0.0035, n_points: int = 100000) -> dict:
+def bench_kcc(cells: int = 20, steps: int = 50, preload_strain: float = 0.0035, n_points: int = 100000,
+              rounds: int = 5) -> dict:
     """Benchmark the K&C model alone and inside a full FE internal-force cycle.
 
     Args:
@@ -64,10 +60,12 @@ def bench_kcc(cells: int = 20, steps: int = 50, preload_strain: float = 0.0035, 
         steps: force cycles per timed run.
         preload_strain: nominal axial strain of the fast preload that makes the population mixed.
         n_points: points of the single-point benchmark.
+        rounds: timed rounds, KCC and elastic alternating; the best of each counts.
 
     Returns:
         dict with ``kcc_ns_per_point_update``, ``fe_kcc_ns_per_element_cycle``,
-        ``elastic_ns_per_element_cycle``, ``ratio`` (fe_kcc / elastic) and the set-up details.
+        ``elastic_ns_per_element_cycle``, ``ratio`` (fe_kcc / elastic, best of the rounds each),
+        ``ratio_median_of_rounds`` and the set-up details.
     """
     comm = MPI.COMM_SELF
     kcc_ns = bench_kcc_update(n_points=n_points, fc=FC, rate_effects=False)
@@ -86,7 +84,6 @@ def bench_kcc(cells: int = 20, steps: int = 50, preload_strain: float = 0.0035, 
     dt = solver.dt_prev
     material = model.parts[0].material
     population = _population(solver, material.lambda_m)
-    fe_kcc, fe_kcc_runs = _time_forces(solver, dt, steps)
 
     # Elastic reference: same mesh, options, geometry and velocities
     elastic = LinearElastic(material.density, material.youngs_modulus, material.poisson_ratio)
@@ -97,18 +94,28 @@ def bench_kcc(cells: int = 20, steps: int = 50, preload_strain: float = 0.0035, 
     esolver.v[:] = solver.v
     esolver._internal_forces(0.0)                   # volumes of the current geometry
     esolver.state.volume0[:] = solver.state.volume0
-    fe_el, fe_el_runs = _time_forces(esolver, dt, steps)
+    # warm-up calls (compilation is cached on disk), then rounds alternating KCC and elastic
+    _time_forces(solver, dt, 1)
+    _time_forces(esolver, dt, 1)
+    fe_kcc_runs, fe_el_runs = [], []
+    for _ in range(rounds):
+        fe_kcc_runs.append(_time_forces(solver, dt, steps))
+        fe_el_runs.append(_time_forces(esolver, dt, steps))
+    fe_kcc, fe_el = min(fe_kcc_runs), min(fe_el_runs)
+    ratios = [k / e for k, e in zip(fe_kcc_runs, fe_el_runs)]
 
     return {
         "kcc_ns_per_point_update": kcc_ns,
         "fe_kcc_ns_per_element_cycle": fe_kcc,
         "elastic_ns_per_element_cycle": fe_el,
         "ratio": fe_kcc / fe_el,
+        "ratio_median_of_rounds": float(np.median(ratios)),
         "fe_kcc_runs": fe_kcc_runs,
         "elastic_runs": fe_el_runs,
         "cells": int(model.mesh.num_cells),
         "steps": int(steps),
-        "timed": "ExplicitSolver._internal_forces(dt) per step (serial, 1 rank); second of two runs",
+        "timed": ("ExplicitSolver._internal_forces(dt) per step (serial, 1 rank); KCC and elastic alternating, "
+                  "best of the rounds each"),
         "population": population,
         "preload": {"strain": preload_strain, "steps": solver.step, "wall_s": preload_wall,
                     "mean_delta": float(np.mean(solver.state.history_column("delta")))},

@@ -306,8 +306,9 @@ def test_bench_kcc_smoke(monkeypatch):
     # bench_kcc times the FE force cycle (and an elastic copy of the model, which has no delta to
     # trigger on): it needs the uuc scene's former default method fe until it sets method = "fe"
     monkeypatch.setitem(UUC.overrides, "method", "fe")
-    r = bench_kcc(cells=6, steps=3, n_points=3000)
-    for key in ("kcc_ns_per_point_update", "fe_kcc_ns_per_element_cycle", "elastic_ns_per_element_cycle", "ratio"):
+    r = bench_kcc(cells=6, steps=3, n_points=3000, rounds=2)
+    for key in ("kcc_ns_per_point_update", "fe_kcc_ns_per_element_cycle", "elastic_ns_per_element_cycle", "ratio",
+                "ratio_median_of_rounds"):
         assert np.isfinite(r[key]) and r[key] > 0, key
     assert r["cells"] == 6 ** 3
     assert r["ratio"] == pytest.approx(r["fe_kcc_ns_per_element_cycle"] / r["elastic_ns_per_element_cycle"])
