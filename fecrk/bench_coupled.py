@@ -1,12 +1,20 @@
 """Coupled-method overhead: the ``uuc`` scene with method=fe and method=coupled in one process."""
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 
 
-def bench_coupled(cells: int = 16, repeat: int = 5) -> dict:
+def _scratch_root():
+    """A RAM-backed directory for the runs' outputs where there is one (Linux /dev/shm), else the default:
+    both methods write the same fields, and disk latency would only add noise to the ratio."""
+    root = "/dev/shm"
+    return root if os.path.isdir(root) and os.access(root, os.W_OK) else None
+
+
+def bench_coupled(cells: int = 16, repeat: int = 7) -> dict:
     """Wall time of the uuc scene (same mesh) with fe and coupled; overhead = coupled / fe - 1.
 
     One untimed pass of each method compiles; then ``repeat`` rounds run fe and coupled back to back
@@ -14,6 +22,8 @@ def bench_coupled(cells: int = 16, repeat: int = 5) -> dict:
     counts; ``overhead_median_of_rounds`` is the median of the rounds' own ratios, a second estimate that
     a single slow round cannot move (``overhead_per_round`` shows the spread). Also returns the per-point
     cost of the FE and RK force kernels on the coupled run's final RK points (:func:`kernel_costs`).
+    Outputs (fields, particles, history) are written as in any run, to a RAM-backed directory where
+    there is one (:func:`_scratch_root`).
     """
     import tempfile
 
@@ -28,7 +38,7 @@ def bench_coupled(cells: int = 16, repeat: int = 5) -> dict:
     for round_ in range(repeat + 1):                # round 0 compiles
         wall = {}
         for method in ("fe", "coupled"):
-            with tempfile.TemporaryDirectory() as out:
+            with tempfile.TemporaryDirectory(dir=_scratch_root()) as out:
                 solver, result = run_scene("uuc", dict(values, method=method), output_dir=out,
                                            comm=MPI.COMM_WORLD)
             wall[method] = result.summary["wall_s"]

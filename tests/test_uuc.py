@@ -316,6 +316,19 @@ def test_bench_kcc_smoke(monkeypatch):
         pytest.approx(1.0)
 
 
+def test_bench_coupled_smoke():
+    """bench coupled: the overhead is the ratio of the best wall times; one ratio per timed round."""
+    from fecrk.bench_coupled import bench_coupled
+    r = bench_coupled(cells=8, repeat=2)
+    assert r["overhead"] == pytest.approx(r["coupled_wall_s"] / r["fe_wall_s"] - 1.0)
+    assert len(r["overhead_per_round"]) == 2
+    assert min(r["overhead_per_round"]) <= r["overhead_median_of_rounds"] <= max(r["overhead_per_round"])
+    assert r["cells"] == 8 * 4 * 4                      # quarter model of the cube, 8 cells per side
+    assert r["points_converted"] > 0 and r["rk_points_final"] > 0
+    assert r["peak_ratio_coupled"] == r["peak_ratio_fe"]  # damage converts points only after the peak
+    assert r["fe_kernel_ns_per_point"] > 0 and r["rk_kernel_ns_per_point"] > 0
+
+
 def test_run_ending_before_any_peak_still_writes_its_pictures(tmp_path_factory):
     """A coupled run stopped after one step has no peak yet: the conversion picture says so."""
     summary, out = _run(tmp_path_factory, "uuc_tiny", t_end=1e-9)
