@@ -41,8 +41,11 @@ Why (2): returning at the trial pressure and adding the dilatancy afterwards (th
 makes the lateral stress of a uniaxial test non-monotone in the lateral strain already in hardening,
 and a stress-controlled driver (or a free surface) then has no solution. The scalar equation
 ``q_trial - 3 G dmu = y(p(dmu), lambda(dmu))`` is piecewise smooth and nearly linear between the
-nodes of the eta table; its first root is bracketed by walking those nodes and refined by Illinois
-regula falsi (no failure mode: f(0) > 0 and f(q_trial/3G) <= 0 always). Beyond the tensile pressure
+nodes of the eta table. A Newton step from the trial state (slope: 3G, the dilatant pressure rise
+times the analytic dy/dp, the damage growth times dy/deta) and secant steps find the root in two
+evaluations of y when they stay in the first segment of the table, as the small increments of an
+explicit step nearly always do; otherwise the first root is bracketed by walking the table's nodes
+and refined by Illinois regula falsi (no failure mode: f(0) > 0 and f(q_trial/3G) <= 0 always). Beyond the tensile pressure
 cut-off (p below -r_f ft, or -r_f eta ft when softening) the pressure is set to the cut-off by a
 plastic volume opening and the deviator is removed.
 
