@@ -328,10 +328,17 @@ class RKPointSet:
         solver.state.triggered[fired] = 1.0
         centres = np.concatenate(comm.allgather(self.centroids[fired])) if comm.size > 1 else self.centroids[fired]
         self._triggered = centres if not hasattr(self, "_triggered") else np.vstack([self._triggered, centres])
-        d, _ = cKDTree(self._triggered).query(self.centroids)
-        R_new = np.clip((self.d2 - d) / (self.d2 - self.d1), 0.0, 1.0)
-        R_new[self.fe_only] = 0.0
-        np.maximum(self.R, R_new, out=self.R)       # R never decreases
+        # R = f(distance to the nearest triggered point), f decreasing, and R never decreases: R already
+        # holds f of the older points, so only cells within d2 of the new ones can change
+        if getattr(self, "_centroid_tree", None) is None:
+            self._centroid_tree = cKDTree(self.centroids)
+        near = self._centroid_tree.query_ball_point(centres, self.d2, return_sorted=False)
+        cells = np.unique(np.concatenate([np.asarray(c, dtype=np.int64) for c in near]))
+        cells = cells[~self.fe_only[cells]]
+        if cells.size:
+            d, _ = cKDTree(centres).query(self.centroids[cells])
+            R_new = np.clip((self.d2 - d) / (self.d2 - self.d1), 0.0, 1.0)
+            self.R[cells] = np.maximum(self.R[cells], R_new)
         self._rebuild(solver)
         self.conversions += n_new
         return n_new

@@ -54,6 +54,16 @@ def test_forced_conversion_conserves_mass_momentum_and_energy():
     R = solver.state.coupling
     assert np.all((R >= 0) & (R <= 1)) and np.any((R > 0) & (R < 1))   # a real transition zone
     assert np.all(R[solver.rk.fe_only] == 0)                              # BC layer stays FE
+    # conversions update R only near the newly triggered points: the result is still the ramp of the
+    # distance to the nearest point ever triggered (the triggered set only grows, so max over time = now)
+    rk = solver.rk
+    centres = rk.centroids
+    triggered = centres[solver.state.triggered > 0.0]
+    d = np.min(np.linalg.norm(centres[:, None, :] - triggered[None, :, :], axis=2), axis=1)
+    expected = np.clip((rk.d2 - d) / (rk.d2 - rk.d1), 0.0, 1.0)
+    expected[rk.fe_only] = 0.0
+    np.testing.assert_allclose(R, expected, rtol=0, atol=1e-12)
+    assert len(result.summary["conversion_events"]) > 1              # several conversions, not one
     assert result.summary["energy_error"] < 1e-4        # the same balance as a pure FE run (2e-5)
 
 
