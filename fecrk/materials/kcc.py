@@ -45,9 +45,9 @@ nodes of the eta table. A Newton step from the trial state (slope: 3G, the dilat
 times the analytic dy/dp, the damage growth times dy/deta) and secant steps find the root in two
 evaluations of y when they stay in the first segment of the table, as the small increments of an
 explicit step nearly always do; otherwise the first root is bracketed by walking the table's nodes
-and refined by Illinois regula falsi (no failure mode: f(0) > 0 and f(q_trial/3G) <= 0 always). Beyond the tensile pressure
-cut-off (p below -r_f ft, or -r_f eta ft when softening) the pressure is set to the cut-off by a
-plastic volume opening and the deviator is removed.
+and refined by Illinois regula falsi (no failure mode: f(0) > 0 and f(q_trial/3G) <= 0 always).
+Beyond the tensile pressure cut-off (p below -r_f ft, or -r_f eta ft when softening) the pressure is
+set to the cut-off by a plastic volume opening and the deviator is removed.
 
 Known model property (not a bug), uuc softening: with the generic damage table (eta = 0 at lambda_z =
 5.7e-4), b1 = 1.6 and omega = 0.5 the unconfined post-peak branch *snaps back* at a single point.
@@ -527,8 +527,8 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, c_h
 
     The pressure follows the EOS with the dilatant volume ``dil * dmu`` (dil = omega dy/dp at the trial
     state), so the return is consistent with the flow rule of Eq. 26; lambda grows with dmu at the
-    damage rate of the trial pressure (c_h below lambda_m, c_s above). f is piecewise smooth and nearly linear between the eta-table
-    nodes. ``f0`` = f(0) > 0 and ``slope0`` ~ -f'(0) (<= 0: unknown) come from the caller's trial
+    damage rate of the trial pressure (c_h below lambda_m, c_s above). f is piecewise smooth and
+    nearly linear between the eta-table nodes. ``f0`` = f(0) > 0 and ``slope0`` ~ -f'(0) (<= 0: unknown) come from the caller's trial
     state: a Newton step from 0 and secant steps (at most four evaluations) land on the root when they
     stay in the first segment of the table, as an explicit step's small increment nearly always does.
     Otherwise we bracket the first sign change by walking the table's nodes; then Illinois regula falsi.
