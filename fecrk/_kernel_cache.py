@@ -1,8 +1,8 @@
 """Keep numba's on-disk kernel cache consistent with the package sources.
 
 numba keys a cached kernel on its own source file only. A kernel that inlines helpers or freezes
-constants from another module (the RK loop uses ``fecrk.forces``' batch layout, every kernel the
-operators of ``fecrk.fe``) would otherwise run stale machine code after that other module changes,
+constants from another module (the RK loop uses ``fecrk.elements.hex_fe``' batch layout, every kernel the
+operators of ``fecrk.elements.hex_ops``) would otherwise run stale machine code after that other module changes,
 which can read past a scratch array. On import, the hash of all ``fecrk`` sources is compared with
 the one stored next to the cache; when they differ, every cached kernel of the package is dropped
 and recompiles on first use.

@@ -41,8 +41,8 @@ def cmd_run(args) -> int:
     from fecrk.run import prepare, run_scene
     from fecrk.scenes import SceneError
     from fecrk.solver import OptionError, SolverFailure
-    from fecrk.coupling import CouplingError
-    from fecrk.rk import RKSetupError
+    from fecrk.meshfree.coupling import CouplingError
+    from fecrk.meshfree.rk import RKSetupError
     comm = MPI.COMM_WORLD
     try:
         scene = prepare(args.scene, _parse_sets(args.set))
@@ -73,7 +73,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_point(args, rest) -> int:
-    from fecrk.pointdriver import point_command
+    from fecrk.materials.pointdriver import point_command
     return point_command(rest)
 
 

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fecrk import dolfinx_compat as dx
+from fecrk import dolfinx_compat as compat
 
 __all__ = [
     "OutputError", "CheckpointError", "History", "FieldOutput", "ParticleOutput", "write_summary",
@@ -306,36 +306,36 @@ class FieldOutput:
         if clash:
             raise OutputError(f"field names used for both point and cell fields: {sorted(clash)}")
         msh = mesh_data.msh
-        self._p1 = {n: dx.function(mesh_data.V, n) for n in self.point_fields}
+        self._p1 = {n: compat.function(mesh_data.V, n) for n in self.point_fields}
         self._spaces = {}
         self._cell = {}        # name -> list of (function, block size, source component index or None)
         for name, nc in self.cell_fields.items():
             if nc in (1, 3):
-                self._cell[name] = [(dx.function(self._space(nc), name), nc, None)]
+                self._cell[name] = [(compat.function(self._space(nc), name), nc, None)]
             elif nc in (6, 9):
-                self._cell[name] = [(dx.function(self._space("tensor"), name), 9,
+                self._cell[name] = [(compat.function(self._space("tensor"), name), 9,
                                      _VOIGT_TO_FULL if nc == 6 else None)]
             else:
-                self._cell[name] = [(dx.function(self._space(1), f"{name}_{k}"), 1, np.array([k]))
+                self._cell[name] = [(compat.function(self._space(1), f"{name}_{k}"), 1, np.array([k]))
                                     for k in range(nc)]
         self._dg0_dofs = {}
         for key, W in self._spaces.items():
             if mesh_data.num_cells == 0:        # a rank without cells (dofmap_array cannot reshape 0 rows)
                 self._dg0_dofs[key] = np.zeros(0, dtype=np.int64)
                 continue
-            dofs = dx.dofmap_array(W)[: mesh_data.num_cells, 0]
+            dofs = compat.dofmap_array(W)[: mesh_data.num_cells, 0]
             self._dg0_dofs[key] = np.asarray(dofs, dtype=np.int64)
         if self.comm.rank == 0:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         self.comm.barrier()
-        self._xdmf = dx.xdmf_file(self.comm, str(self.path), "w")
-        dx.xdmf_write_mesh(self._xdmf, msh)
+        self._xdmf = compat.xdmf_file(self.comm, str(self.path), "w")
+        compat.xdmf_write_mesh(self._xdmf, msh)
         self.times = []
 
     def _space(self, key):
         if key not in self._spaces:
-            self._spaces[key] = (dx.cell_tensor_dg0_space(self.md.msh) if key == "tensor"
-                                 else dx.cell_dg0_space(self.md.msh, key))
+            self._spaces[key] = (compat.cell_tensor_dg0_space(self.md.msh) if key == "tensor"
+                                 else compat.cell_dg0_space(self.md.msh, key))
         return self._spaces[key]
 
     def _dofs_for(self, f):
@@ -389,16 +389,16 @@ class FieldOutput:
         for name, a in nodal.items():
             f = self._p1[name]
             f.x.array[:] = a.ravel()
-            dx.scatter_forward(f.x)
-            dx.xdmf_write_function(self._xdmf, f, t)
+            compat.scatter_forward(f.x)
+            compat.xdmf_write_function(self._xdmf, f, t)
         for name, a in cells.items():
             for f, bs, comp in self._cell[name]:
                 vals = a if comp is None else a[:, comp]
                 dofs = self._dofs_for(f)
                 arr = f.x.array.reshape(-1, bs)
                 arr[dofs] = vals
-                dx.scatter_forward(f.x)
-                dx.xdmf_write_function(self._xdmf, f, t)
+                compat.scatter_forward(f.x)
+                compat.xdmf_write_function(self._xdmf, f, t)
         self.times.append(float(t))
 
     def close(self) -> None:

@@ -79,7 +79,7 @@ def orient_outward(quads: np.ndarray, cells: np.ndarray, X: np.ndarray):
 
     Facets of cells owned by other ranks are dropped here, so each facet load is added exactly once.
     """
-    from fecrk.fe import HEX_FACES
+    from fecrk.elements.hex_ops import HEX_FACES
     face_cell = {}
     for c in range(cells.shape[0]):
         for f in HEX_FACES:

@@ -3,7 +3,7 @@
 Nodes are the P1 dofs of the vector space (owned first, then ghosts, as DOLFINx orders them);
 cells are the locally owned cells (ghost cells are never computed: each rank integrates its own cells
 and node forces are completed by a reverse scatter). Cell -> node tables are in the
-Flanagan-Belytschko order of :mod:`fecrk.fe`.
+Flanagan-Belytschko order of :mod:`fecrk.elements.hex_ops`.
 """
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fecrk import dolfinx_compat as dx
+from fecrk import dolfinx_compat as compat
 
 #: DOLFINx tensor-product vertex i sits at ((i & 1), (i >> 1) & 1, (i >> 2) & 1); FB order takes these
 DOLFINX_TO_FB = np.array([0, 1, 3, 2, 4, 5, 7, 6])
@@ -101,7 +101,7 @@ class MeshData:
 
     def facet_node_quads(self, facets: np.ndarray) -> np.ndarray:
         """(n, 4) local node indices of quadrilateral facets, ordered around the face."""
-        verts = dx.facet_vertices(self.msh, facets)
+        verts = compat.facet_vertices(self.msh, facets)
         nodes = self.vertex_to_node[verts]
         # DOLFINx quad facets are tensor-product ordered; make them cyclic
         return nodes[:, [0, 1, 3, 2]]
@@ -112,7 +112,7 @@ class MeshData:
 
     def boundary_facet_quads(self) -> np.ndarray:
         """(n, 4) node quads of all exterior facets owned by this rank's cells."""
-        return self.facet_node_quads(dx.boundary_facets(self.msh))
+        return self.facet_node_quads(compat.boundary_facets(self.msh))
 
 
 def mesh_data(msh, facet_tags=None, cell_tags=None, tag_names=None) -> MeshData:
@@ -121,21 +121,21 @@ def mesh_data(msh, facet_tags=None, cell_tags=None, tag_names=None) -> MeshData:
     Raises:
         MeshError: if the mesh is not made of hexahedra.
     """
-    ctype = dx.cell_type_name(msh)
+    ctype = compat.cell_type_name(msh)
     if ctype != "hexahedron":
         raise MeshError(f"fecrk needs a hexahedral mesh (1-point hexahedra); got cell type {ctype!r}")
     if msh.geometry.dim != 3:
         raise MeshError(f"fecrk needs a 3D mesh; got geometric dimension {msh.geometry.dim}")
-    V = dx.vector_p1_space(msh)
-    dofs = dx.dofmap_array(V)
-    gdofs = dx.geometry_dofmap_array(msh)
+    V = compat.vector_p1_space(msh)
+    dofs = compat.dofmap_array(V)
+    gdofs = compat.geometry_dofmap_array(msh)
     if gdofs.shape[1] != 8:
         raise MeshError(f"fecrk needs linear (8-node) hexahedra; the geometry has {gdofs.shape[1]} nodes per cell")
     imap = V.dofmap.index_map
     n_nodes = imap.size_local + imap.num_ghosts
     X = np.empty((n_nodes, 3))
     X[dofs.ravel()] = msh.geometry.x[gdofs.ravel(), :3]     # exact coordinates, not tabulated ones
-    n_cells = dx.num_owned_cells(msh)
+    n_cells = compat.num_owned_cells(msh)
     cells = np.ascontiguousarray(dofs[:n_cells][:, DOLFINX_TO_FB]).astype(np.int64)
     # Topology vertex -> node, through the cell -> vertex connectivity (same local order as the dofmap)
     tdim = msh.topology.dim
@@ -153,4 +153,4 @@ def mesh_data(msh, facet_tags=None, cell_tags=None, tag_names=None) -> MeshData:
 
 def box_mesh(comm, lower, upper, cells) -> MeshData:
     """Regular hexahedral box from ``lower`` to ``upper`` (m) with ``cells = (nx, ny, nz)``."""
-    return mesh_data(dx.create_box(comm, lower, upper, cells))
+    return mesh_data(compat.create_box(comm, lower, upper, cells))

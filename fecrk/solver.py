@@ -24,9 +24,9 @@ import numba
 import numpy as np
 from mpi4py import MPI
 
-from fecrk import dolfinx_compat as dx
-from fecrk import forces
-from fecrk.forces_rk import FAIL_MESSAGES_RK as FAIL_MESSAGES
+from fecrk import dolfinx_compat as compat
+from fecrk.elements import hex_fe
+from fecrk.elements.hex_rk import FAIL_MESSAGES_RK as FAIL_MESSAGES
 from fecrk.loads import add_pressure_forces, evaluate
 from fecrk.model import Model
 from fecrk.state import PointState
@@ -221,8 +221,8 @@ class ExplicitSolver:
             self.params[k, : p.material.params.size] = p.material.params
         self.density = np.array([p.material.density for p in model.parts])
         # DOLFINx vectors carry the forces and masses so that ghost exchange goes through DOLFINx
-        self._force_fn = dx.function(md.V, "force")
-        self._mass_fn = dx.function(md.V, "mass")
+        self._force_fn = compat.function(md.V, "force")
+        self._mass_fn = compat.function(md.V, "mass")
         self.force = self._force_fn.x.array.reshape(-1, 3)
         self.x = md.X.copy()
         self.v = np.zeros((n_nodes, 3))
@@ -242,7 +242,7 @@ class ExplicitSolver:
         self.dt_prev = 0.0
         self.energy = dict(internal=0.0, hourglass=0.0, bulk_viscosity=0.0, external_work=0.0, kinetic=0.0)
         self._parallel_csr = None
-        self._fe_scratch = np.empty(forces.SCRATCH_SIZE)   # SIMD batch scratch of the FE kernel
+        self._fe_scratch = np.empty(hex_fe.SCRATCH_SIZE)   # SIMD batch scratch of the FE kernel
         self._set_initial_conditions()
         self._install_method()
 
@@ -256,11 +256,11 @@ class ExplicitSolver:
         self.v[self.bc_mask] = self.bc_value[self.bc_mask]
 
     def _install_method(self):
-        """Choose which points are FE and which are RK / coupled (see fecrk.coupling)."""
+        """Choose which points are FE and which are RK / coupled (see fecrk.meshfree.coupling)."""
         self._rk_count = 0
         if self.options.method == "fe":
             return
-        from fecrk import coupling
+        from fecrk.meshfree import coupling
         self.rk = coupling.install(self)
         self._rk_count = self.rk.global_count(self)
 
@@ -273,8 +273,8 @@ class ExplicitSolver:
 
     def _scatter(self, fn):
         if self.comm.size > 1:
-            dx.scatter_reverse_add(fn.x)
-            dx.scatter_forward(fn.x)
+            compat.scatter_reverse_add(fn.x)
+            compat.scatter_forward(fn.x)
 
     def _internal_forces(self, dt):
         """f_int into self.force for all points; returns the 7-tuple of the kernels (global dt)."""
@@ -286,20 +286,20 @@ class ExplicitSolver:
         if self.options.threads > 1:
             if self._parallel_csr is None:
                 numba.set_num_threads(self.options.threads)
-                self._parallel_csr = forces.node_point_csr(self.mesh.cells, self.fe_points, self.mesh.num_nodes)
+                self._parallel_csr = hex_fe.node_point_csr(self.mesh.cells, self.fe_points, self.mesh.num_nodes)
                 self._blocks = np.zeros((self.mesh.num_cells, 8, 3))
                 chunks = 4 * self.options.threads
-                self._chunk_scratch = (np.empty((chunks, forces.SCRATCH_SIZE)), np.empty((chunks, 7)))
+                self._chunk_scratch = (np.empty((chunks, hex_fe.SCRATCH_SIZE)), np.empty((chunks, 7)))
             off, ent = self._parallel_csr
             scratch, chunk_out = self._chunk_scratch
-            out = forces.fe_forces_parallel(self.fe_points, geometry, state, mats, ctrl, self.force,
+            out = hex_fe.fe_forces_parallel(self.fe_points, geometry, state, mats, ctrl, self.force,
                                             self._blocks, off, ent, scratch.shape[0], scratch, chunk_out)
         else:
             o = self.options
-            out = forces.fe_forces_flat(self.fe_points, self.mesh.cells, self.x, self.v, *state, *mats, float(dt),
+            out = hex_fe.fe_forces_flat(self.fe_points, self.mesh.cells, self.x, self.v, *state, *mats, float(dt),
                                         float(o.hourglass), float(o.bulk_quadratic), float(o.bulk_linear),
                                         bool(o.check_corners), self.force, self._fe_scratch)
-        if self.rk is not None and out[6] == forces.FAIL_NONE:
+        if self.rk is not None and out[6] == hex_fe.FAIL_NONE:
             out = self.rk.add_forces(self, out, geometry, state, mats, ctrl)
         return out
 

@@ -30,7 +30,7 @@ def run_cli(*args, ranks=1, timeout=600):
 def small_cylinder_mesh():
     """The irregular O-grid test cylinder (0.1 m x 0.1 m, 2 x 4 x 16 cells) as fecrk MeshData, serial."""
     import gmsh
-    from fecrk import dolfinx_compat as dx
+    from fecrk import dolfinx_compat as compat
     from fecrk.mesh import mesh_data
     from fecrk.meshes.cylinder import build_cylinder
     gmsh.initialize()
@@ -38,7 +38,7 @@ def small_cylinder_mesh():
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.model.add("cyl")
         build_cylinder(diameter=0.1, height=0.1, radial_cells=2, axial_cells=4, circumferential_cells=16)
-        msh, cell_tags, facet_tags = dx.mesh_from_gmsh(MPI.COMM_SELF)
+        msh, cell_tags, facet_tags = compat.mesh_from_gmsh(MPI.COMM_SELF)
     finally:
         gmsh.finalize()
     return mesh_data(msh, facet_tags, cell_tags)

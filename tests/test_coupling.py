@@ -92,7 +92,7 @@ def test_patch_test_across_a_transition_zone():
 
 
 def test_unknown_trigger_variable_is_refused():
-    from fecrk.coupling import CouplingError
+    from fecrk.meshfree.coupling import CouplingError
     md, model = block(2)
     with pytest.raises(CouplingError, match="trigger_variable"):
         ExplicitSolver(model, SolverOptions(t_end=1e-6, method="coupled", trigger_variable="lambda"))
@@ -118,7 +118,7 @@ def test_restart_of_a_coupled_run_with_conversions(tmp_path):
 def test_fired_points_matches_the_numpy_trigger_values():
     """The per-step trigger kernel fires exactly where the trigger value (RKPointSet._trigger_values'
     formulas) reaches the threshold: history column per part (-inf without one), pressure, von Mises."""
-    from fecrk import coupling
+    from fecrk.meshfree import coupling
     rng = np.random.default_rng(4)
     n = 500
     stress = 1e6 * rng.standard_normal((n, 6))
@@ -143,7 +143,7 @@ def test_fired_points_matches_the_numpy_trigger_values():
 
 
 def test_node_classes_kernel_matches_scatter_max_min():
-    from fecrk import coupling
+    from fecrk.meshfree import coupling
     rng = np.random.default_rng(5)
     cells = rng.integers(0, 60, (40, 8)).astype(np.int64)
     R = np.where(rng.random(40) < 0.3, 1.0, np.where(rng.random(40) < 0.5, 0.0, rng.random(40)))

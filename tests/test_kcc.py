@@ -11,7 +11,7 @@ import pytest
 
 from fecrk.materials.base import KIND_KCC, MaterialError
 from fecrk.materials.kcc import N_HISTORY, KCCConcrete, kcc_update
-from fecrk.pointdriver import point_command, run_path, summarize
+from fecrk.materials.pointdriver import point_command, run_path, summarize
 
 FC = 45.4e6
 MPA = 1.0e6

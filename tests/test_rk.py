@@ -1,4 +1,4 @@
-"""Tests of fecrk.rk: the cubic B-spline kernel, linear Lagrangian RK shape functions and CSR tables.
+"""Tests of fecrk.meshfree.rk: the cubic B-spline kernel, linear Lagrangian RK shape functions and CSR tables.
 
 Every test asserts numbers that would change if the maths were wrong: reproducing conditions (Eqs. 9,
 18), derivatives against finite differences, the trilinear-FE equivalence at s <= 1.5 claimed in
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from fecrk import rk
+from fecrk.meshfree import rk
 
 
 # --------------------------------------------------------------------------------------------------

@@ -18,7 +18,8 @@ from mpi4py import MPI
 from fecrk import io
 from fecrk.run import prepare, run_scene
 from fecrk.scenes import SceneError, get_scene
-from fecrk.scenes.txc import DEFAULT_CONFINEMENTS, TXC, run_txc_series
+from fecrk.scenes.txc import DEFAULT_CONFINEMENTS, TXC
+from fecrk.scenes.txc_series import run_txc_series
 
 FC = 45.4e6
 

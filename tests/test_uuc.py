@@ -18,7 +18,7 @@ from mpi4py import MPI
 
 from fecrk import io
 from fecrk.materials.kcc import KCCConcrete
-from fecrk.pointdriver import run_path, summarize
+from fecrk.materials.pointdriver import run_path, summarize
 from fecrk.run import prepare, run_scene
 from fecrk.scenes import SceneError, get_scene
 from fecrk.scenes.uuc import TRIGGER_DELTA
@@ -301,7 +301,7 @@ def test_slower_push_is_closer_to_static(frictionless_run, tmp_path_factory):
 
 # ---- benchmark smoke test (timings themselves are not asserted: machine dependent) -----------------
 def test_bench_kcc_smoke(monkeypatch):
-    from fecrk.bench_kcc import bench_kcc
+    from fecrk.bench.kcc import bench_kcc
     from fecrk.scenes.uuc import UUC
     # bench_kcc times the FE force cycle (and an elastic copy of the model, which has no delta to
     # trigger on): it needs the uuc scene's former default method fe until it sets method = "fe"
@@ -318,7 +318,7 @@ def test_bench_kcc_smoke(monkeypatch):
 
 def test_bench_coupled_smoke():
     """bench coupled: the overhead is the ratio of the best wall times; one ratio per timed round."""
-    from fecrk.bench_coupled import bench_coupled
+    from fecrk.bench.coupled import bench_coupled
     r = bench_coupled(cells=8, repeat=2)
     assert r["overhead"] == pytest.approx(r["coupled_wall_s"] / r["fe_wall_s"] - 1.0)
     assert len(r["overhead_per_round"]) == 2

@@ -1,4 +1,4 @@
-"""Variationally consistent integration (fecrk.vci): the integration constraint, in numbers.
+"""Variationally consistent integration (fecrk.meshfree.vci): the integration constraint, in numbers.
 
 For every node I, sum over all Gauss points of V0_p dPsi_I/dX(X_p) must equal the boundary integral
 b_I = oint Psi_I N dGamma. Checked on the irregular gmsh O-grid cylinder and a randomly distorted box,
@@ -11,8 +11,10 @@ grid at s = 1.01 the correction is zero.
 import numpy as np
 import pytest
 
-from fecrk import forces, rk, vci
-from fecrk import forces_rk as frk
+from fecrk.elements import hex_fe
+from fecrk.meshfree import rk
+from fecrk.meshfree import vci
+from fecrk.elements import hex_rk
 from fecrk.materials import LinearElastic
 
 D2FB = np.array([0, 1, 3, 2, 4, 5, 7, 6])
@@ -53,8 +55,8 @@ def build_case(X, cells, quads, support, fe_cells, R_value=1.0, trace="fe"):
     points = np.flatnonzero(R > 0)
     fe_points = np.flatnonzero(R == 0)
     h = rk.nodal_spacing(X, cells)
-    T = rk.build_rk_tables(X, h, frk.cell_centroids(cells[points], X), support)
-    tables = frk.build_point_tables(cells, X, points, R[points], T)
+    T = rk.build_rk_tables(X, h, hex_rk.cell_centroids(cells[points], X), support)
+    tables = hex_rk.build_point_tables(cells, X, points, R[points], T)
     owners = vci.facet_owners(quads, cells)
     assert np.all(owners >= 0)
     b = vci.boundary_shape_integrals(X, h, support, cells, R, quads, owners, trace=trace)
@@ -79,10 +81,10 @@ def kernel_forces(cells, x, points, fe_points, tables, stress):
     ctrl = (0.0, 0.0, 0.0, 0.0, False)
     force = np.zeros_like(x)
     geometry = (cells, x, np.zeros_like(x))
-    out = forces.fe_forces_serial(fe_points, geometry, state, mats, ctrl, force)
-    assert out[6] == forces.FAIL_NONE
-    out = frk.rk_forces_serial(points, np.arange(len(points)), geometry, tables, state, mats, ctrl, force)
-    assert out[6] == frk.FAIL_NONE
+    out = hex_fe.fe_forces_serial(fe_points, geometry, state, mats, ctrl, force)
+    assert out[6] == hex_fe.FAIL_NONE
+    out = hex_rk.rk_forces_serial(points, np.arange(len(points)), geometry, tables, state, mats, ctrl, force)
+    assert out[6] == hex_rk.FAIL_NONE
     return force
 
 
@@ -142,7 +144,7 @@ def test_integration_constraint_and_uniform_stress(mesh, support, lay, request):
 def test_blended_rows_are_corrected_too(box):
     """Coupled rows (0 < R < 1) next to FE cells: the constraint holds and the kernel sees no interior force."""
     X, cells, quads, zmin = box
-    centre = frk.cell_centroids(cells, X)
+    centre = hex_rk.cell_centroids(cells, X)
     d = np.linalg.norm(centre - centre.mean(axis=0), axis=1)
     R = np.clip((0.03 - d) / 0.015, 0.0, 1.0)                # RK core, blended ring, FE outside
     points, fe_points = np.flatnonzero(R > 0), np.flatnonzero(R == 0)
@@ -150,7 +152,7 @@ def test_blended_rows_are_corrected_too(box):
     h = rk.nodal_spacing(X, cells)
     for support in (1.01, 1.6):
         T = rk.build_rk_tables(X, h, centre[points], support)
-        tables = frk.build_point_tables(cells, X, points, R[points], T)
+        tables = hex_rk.build_point_tables(cells, X, points, R[points], T)
         for trace in ("fe", "active"):
             b = vci.boundary_shape_integrals(X, h, support, cells, R, quads, trace=trace)
             new, info = vci.vci_correct(tables, points, cells, X, fe_points, b, return_info=True)
@@ -177,8 +179,8 @@ def test_no_correction_on_a_regular_grid_at_small_support(trace):
     quads, owners = vci.exterior_facets(cells)
     h = rk.nodal_spacing(X, cells)
     points = np.arange(len(cells))
-    T = rk.build_rk_tables(X, h, frk.cell_centroids(cells, X), 1.01)
-    tables = frk.build_point_tables(cells, X, points, 1.0, T)
+    T = rk.build_rk_tables(X, h, hex_rk.cell_centroids(cells, X), 1.01)
+    tables = hex_rk.build_point_tables(cells, X, points, 1.0, T)
     b = vci.boundary_shape_integrals(X, h, 1.01, cells, 1.0, quads, owners, trace=trace)
     new, info = vci.vci_correct(tables, points, cells, X, np.zeros(0, dtype=np.int64), b, return_info=True)
     assert info["residual_before"] < 1e-14
@@ -189,7 +191,7 @@ def test_boundary_integrals_identities(cylinder):
     """sum_I b_I = 0 and sum_I X_I (x) b_I = V I, for both traces (why the constraint is consistent)."""
     X, cells, quads, zmin = cylinder
     h = rk.nodal_spacing(X, cells)
-    V = sum(frk.fe_row(X[c])[2] for c in cells)
+    V = sum(hex_rk.fe_row(X[c])[2] for c in cells)
     for trace in ("fe", "active"):
         b = vci.boundary_shape_integrals(X, h, 1.6, cells, 1.0, quads, trace=trace)
         scale = np.abs(b).max()

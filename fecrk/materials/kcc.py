@@ -73,7 +73,6 @@ The effective plastic strain is the deviatoric one, ``sqrt(2/3 dep':dep') = dmu`
 from __future__ import annotations
 
 import math
-import time
 
 import numba
 import numpy as np
@@ -1088,45 +1087,3 @@ class KCCConcrete(Material):
 # ====================================================================================================
 # benchmark helper
 # ====================================================================================================
-@numba.njit(cache=True)
-def _bench_loop(params, stress, history, deps, dt, h):
-    acc = 0.0
-    for i in range(stress.shape[0]):
-        acc += kcc_update(params, stress[i], history[i], deps[i], dt, h)
-    return acc
-
-
-def bench_kcc_update(n_points: int = 100000, fc: float = 45.4e6, rate_effects: bool = True) -> float:
-    """Time one KCC update per point over a mixed elastic / hardening / softening population.
-
-    The population is taken from a uniaxial-compression run (states before yield, on the hardening
-    branch and on the softening branch, in equal thirds), each given a compressive increment plus a
-    small random shear. The second call is timed (the first compiles).
-
-    Returns:
-        nanoseconds per point update.
-    """
-    from fecrk.pointdriver import run_path
-
-    mat = KCCConcrete.from_fc(fc, rate_effects=rate_effects)
-    res = run_path(mat, "uuc", steps=600, return_states=True)
-    states_s, states_h = res["_stress"], res["_history"]
-    lam = res["lambda"]
-    groups = (np.nonzero(lam <= 0.0)[0], np.nonzero((lam > 0) & (lam < mat.lambda_m))[0],
-              np.nonzero(lam >= mat.lambda_m)[0])
-    rng = np.random.default_rng(0)
-    picks = np.concatenate([rng.choice(g, size=n_points // 3 + 1) for g in groups if g.size])[:n_points]
-    stress0 = np.ascontiguousarray(states_s[picks])
-    hist0 = np.ascontiguousarray(states_h[picks])
-    deps = np.zeros((n_points, 6))
-    deps[:, 2] = -1.0e-5
-    deps[:, 0:2] = 0.2e-5
-    deps[:, 3:] = 1e-6 * rng.standard_normal((n_points, 3))
-    dt = 1.0e-6
-    best = np.inf
-    for _ in range(2):
-        s, hst = stress0.copy(), hist0.copy()
-        t0 = time.perf_counter()
-        _bench_loop(mat.params, s, hst, deps, dt, 0.05)
-        best = time.perf_counter() - t0   # the last (second) call is the one reported
-    return best / n_points * 1e9

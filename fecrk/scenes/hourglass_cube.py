@@ -11,7 +11,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fecrk.fe import hourglass_shape_vectors, volume_gradients
+from fecrk.elements.hex_ops import hourglass_shape_vectors, volume_gradients
 from fecrk.loads import VelocityBC, fixed
 from fecrk.materials import LinearElastic
 from fecrk.mesh import box_mesh

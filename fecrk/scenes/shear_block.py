@@ -45,7 +45,7 @@ import os
 import numba
 import numpy as np
 
-from fecrk.fe import min_corner_jacobian
+from fecrk.elements.hex_ops import min_corner_jacobian
 from fecrk.loads import VelocityBC, fixed
 from fecrk.materials import LinearElastic
 from fecrk.mesh import box_mesh

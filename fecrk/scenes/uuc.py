@@ -76,7 +76,7 @@ def parse_snapshots(text: str) -> list:
 def global_node_classes(cells: np.ndarray, R: np.ndarray, num_nodes: int) -> np.ndarray:
     """Node classes from every cell's R, the rule of RKPointSet.node_classes: 0 FE (all touching
     cells R = 0), 2 RK (all R >= 1), 1 coupled otherwise."""
-    from fecrk.coupling import NODE_COUPLED, NODE_FE, NODE_RK
+    from fecrk.meshfree.coupling import NODE_COUPLED, NODE_FE, NODE_RK
     rmax = np.zeros(num_nodes)
     rmin = np.ones(num_nodes)
     np.maximum.at(rmax, cells.ravel(), np.repeat(R, cells.shape[1]))
@@ -288,7 +288,7 @@ class UUC(Scene):
     def _watch(self, solver):
         """Record every conversion with the damage of the converted points at that moment.
 
-        The solver tests the trigger after each step (fecrk.coupling.RKPointSet.after_step), between
+        The solver tests the trigger after each step (fecrk.meshfree.coupling.RKPointSet.after_step), between
         history rows: this wraps that call on the run's point set (installed at the first history
         row, before the first step). Per conversion: the local cells whose R left 0, their delta and
         R, and which of them were triggered (their own trigger variable reached the threshold).
@@ -383,7 +383,7 @@ class UUC(Scene):
         """Conversion summary, ``conversion_snapshots.npz`` and ``conversion.png`` (collective)."""
         from scipy.spatial import cKDTree
 
-        from fecrk.coupling import NODE_COUPLED, NODE_RK
+        from fecrk.meshfree.coupling import NODE_COUPLED, NODE_RK
         comm, md, rk = solver.comm, solver.mesh, solver.rk
         snaps = [self._snaps[m] for m in self._multiples if m in self._snaps]
         snaps.append(self._snapshot(solver, "end", float(h["axial_load"][-1])))
@@ -487,8 +487,8 @@ class UUC(Scene):
         from matplotlib.patches import Patch
         from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-        from fecrk.coupling import NODE_COUPLED, NODE_RK
-        from fecrk.fe import HEX_FACES
+        from fecrk.meshfree.coupling import NODE_COUPLED, NODE_RK
+        from fecrk.elements.hex_ops import HEX_FACES
         c = self.config
         scale = PICTURE_DISPLACEMENT_SCALE
         light = np.array([0.55, 0.25, 0.8])
@@ -547,7 +547,7 @@ class UUC(Scene):
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 
-        from fecrk.pointdriver import run_path
+        from fecrk.materials.pointdriver import run_path
         c = self.config
         side = c["side"]
         point = run_path(self.material(), "uuc", max_strain=float(h["deflection"][-1]) / side, steps=1000)

@@ -19,7 +19,7 @@ largest support that works, if a support reaches beyond the rank's nodes.
 
 Integration: ``rk_integration = "gauss"`` is the paper's one-point Gauss quadrature of the RK rows;
 it fails the integration constraint on irregular meshes (a uniform stress leaves spurious interior
-forces). ``"vci"`` corrects the RK gradients variationally consistently (:mod:`fecrk.vci`), serial only.
+forces). ``"vci"`` corrects the RK gradients variationally consistently (:mod:`fecrk.meshfree.vci`), serial only.
 """
 from __future__ import annotations
 
@@ -28,9 +28,9 @@ import numpy as np
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
-from fecrk import forces
-from fecrk.forces_rk import RK_WORK_SIZE, FAIL_MESSAGES_RK, build_point_tables, cell_centroids, rk_forces_flat
-from fecrk.rk import build_rk_tables, nodal_spacing
+from fecrk.elements import hex_fe
+from fecrk.elements.hex_rk import RK_WORK_SIZE, FAIL_MESSAGES_RK, build_point_tables, cell_centroids, rk_forces_flat
+from fecrk.meshfree.rk import build_rk_tables, nodal_spacing
 
 NODE_FE, NODE_COUPLED, NODE_RK = 0, 1, 2
 
@@ -182,8 +182,8 @@ class RKPointSet:
         self.rk_neighbours = int(self.tables[0][-1])
 
     def _apply_vci(self, solver):
-        """Variationally consistent gradients (fecrk.vci): a uniform stress leaves no interior force."""
-        from fecrk import vci
+        """Variationally consistent gradients (fecrk.meshfree.vci): a uniform stress leaves no interior force."""
+        from fecrk.meshfree import vci
         md = solver.mesh
         if not hasattr(self, "_vci_facets"):
             quads = md.boundary_facet_quads()
@@ -270,11 +270,11 @@ class RKPointSet:
                              volume0, *state[:4], state[5], *mats, float(dt), float(hg), float(bq), float(bl),
                              solver.force, self._grad_v, self._deps, self._rk_work)
         e_int, e_hg, e_bv = fe_result[0] + res[0], fe_result[1] + res[1], fe_result[2] + res[2]
-        if res[6] != forces.FAIL_NONE:
+        if res[6] != hex_fe.FAIL_NONE:
             return e_int, e_hg, e_bv, res[3], res[4], res[5], res[6]
         if res[3] < fe_result[3]:
-            return e_int, e_hg, e_bv, res[3], res[4], -1, forces.FAIL_NONE
-        return e_int, e_hg, e_bv, fe_result[3], fe_result[4], -1, forces.FAIL_NONE
+            return e_int, e_hg, e_bv, res[3], res[4], -1, hex_fe.FAIL_NONE
+        return e_int, e_hg, e_bv, fe_result[3], fe_result[4], -1, hex_fe.FAIL_NONE
 
     def _trigger_values(self, solver, points):
         """Trigger variable at ``points``: a stress measure or a material history variable."""

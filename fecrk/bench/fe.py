@@ -94,8 +94,8 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
     """
     from mpi4py import MPI
 
-    from fecrk import dolfinx_compat as dx
-    from fecrk import forces
+    from fecrk import dolfinx_compat as compat
+    from fecrk.elements import hex_fe
     from fecrk.materials import LinearElastic
     from fecrk.mesh import box_mesh
     from fecrk.model import Model
@@ -120,9 +120,9 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
         return time.perf_counter() - t
 
     # DOLFINx: linear-elastic internal force at quadrature degree 1 on the same mesh
-    form, _ = dx.elastic_internal_force_form(md.msh, 1.0, 1.0, lambda X: np.vstack(
+    form, _ = compat.elastic_internal_force_form(md.msh, 1.0, 1.0, lambda X: np.vstack(
         [1e-3 * np.sin(7 * X[0]), 0 * X[1], 0 * X[2]]))
-    vec = dx.create_form_vector(form)
+    vec = compat.create_form_vector(form)
     arr = np.zeros(md.V.dofmap.index_map.size_local * 3 + md.V.dofmap.index_map.num_ghosts * 3)
 
     # Rounds alternate fecrk and DOLFINx, so that both see the same machine (it is shared and noisy).
@@ -136,8 +136,8 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
         for nt in threads:
             step[nt].append((run(n2, nt) - run(n1, nt)) / (n2 - n1) / n_cells * 1e9)
         # the faster of DOLFINx's two entry points (conservative for fecrk)
-        assembly.append(min(_best(lambda: dx.assemble_vector_into(vec, form), 3),
-                            _best(lambda: dx.assemble_vector_into(arr, form), 3)) / n_cells * 1e9)
+        assembly.append(min(_best(lambda: compat.assemble_vector_into(vec, form), 3),
+                            _best(lambda: compat.assemble_vector_into(arr, form), 3)) / n_cells * 1e9)
     for nt in threads:
         key = "fecrk_ns_per_element_cycle" if nt == 1 else f"{'two' if nt == 2 else nt}_thread_ns_per_element_cycle"
         out[key] = min(step[nt])
@@ -162,7 +162,7 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
 
         def call():
             s.force[:] = 0.0
-            forces.fe_forces_serial(s.fe_points, geometry, st, mats, ctrl, s.force)
+            hex_fe.fe_forces_serial(s.fe_points, geometry, st, mats, ctrl, s.force)
         out[label + "_ns_per_element"] = _best(call, repeat) / n_cells * 1e9
         st[0][:] = stress0
     x0, v0 = s.x.copy(), s.v.copy()
@@ -194,19 +194,3 @@ if __name__ == "__main__":
     import json
     import sys
     print(json.dumps(bench_fe(int(sys.argv[1]) if len(sys.argv) > 1 else 40), indent=1))
-
-
-def run(what: str, cells: int = None, support: float = None) -> dict:
-    """Dispatch for ``fecrk bench fe|kcc|rk|coupled``: one dict of side-by-side figures."""
-    if what == "fe":
-        return bench_fe(cells=cells or 40)
-    if what == "kcc":
-        from fecrk.bench_kcc import bench_kcc
-        return bench_kcc(cells=cells or 20)
-    if what == "rk":
-        from fecrk.bench_rk import bench_rk
-        return bench_rk(cells=cells or 40, support=support or 1.01)
-    if what == "coupled":
-        from fecrk.bench_coupled import bench_coupled
-        return bench_coupled(cells=cells)
-    raise ValueError(f"unknown benchmark {what!r}; allowed: fe, kcc, rk, coupled")

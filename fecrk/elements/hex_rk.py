@@ -11,7 +11,7 @@ Per point and step (:func:`rk_point`; the textbook forms, computed as in "The po
 
 1. mid-step kinematics: ``x_mid = x - dt/2 v``, ``F_mid = sum_I x_mid_I (x) dPsi_I/dX`` (Eq. 19),
    ``dPsi_I/dx = dPsi_I/dX . F_mid^-1`` (closed-form 3x3 inverse), ``L = sum_I v_I (x) dPsi_I/dx``;
-   then the arithmetic of :func:`fecrk.forces.stress_point_update` with ``grad_v = L`` and
+   then the arithmetic of :func:`fecrk.elements.hex_fe.stress_point_update` with ``grad_v = L`` and
    ``vol_mid = J_mid V0``, i.e. exactly the objective (Hughes-Winget) update, material call and bulk
    viscosity of the FE points;
 2. end-of-step ``F``, ``J``, ``dPsi/dx``; ``f_I = (sigma - q I) . dPsi_I/dx  J V0`` (Eq. 22 by one-point
@@ -31,7 +31,7 @@ forces with ``sum_I f_I = 0`` and ``sum_I f_I (x) x_I = sigma J V0``.
 Equivalence with FE: on a regular grid at ``s <= 1.5`` a centroid's row is the trilinear one
 (``Psi = 1/8``, ``dPsi/dX = b/V``), and under any affine motion of the cell ``F`` is exact, so
 ``J V0`` is the exact volume and ``dPsi/dx = b(x)/V(x)``: forces, strain increments, stresses and
-energies equal :func:`fecrk.forces.fe_point`'s to round-off, and so does the time step while the cell
+energies equal :func:`fecrk.elements.hex_fe.fe_point`'s to round-off, and so does the time step while the cell
 is a box (a sheared parallelepiped gets a 3% shorter RK step in the tests, see the time-step note).
 For non-affine motion they differ by design: the
 RK point uses the centroid gradient of the reference map pushed forward by ``F``, the FE point the
@@ -64,8 +64,8 @@ Choices the paper leaves open (the "why"s):
   accumulators; the scratch tuple (:func:`make_rk_scratch`) only returns the last point's
   ``grad_v`` and ``deps`` to single-point callers.
 
-Kernels take the tuples of :mod:`fecrk.forces`: ``geometry = (cells, x, v)``,
-``state = (stress, history, wave_modulus, volume, volume0, memory)`` (see :mod:`fecrk.forces`),
+Kernels take the tuples of :mod:`fecrk.elements.hex_fe`: ``geometry = (cells, x, v)``,
+``state = (stress, history, wave_modulus, volume, volume0, memory)`` (see :mod:`fecrk.elements.hex_fe`),
 ``materials = (point_part, kinds, params, density)``, ``controls = (dt, hourglass_coefficient, bulk_quadratic, bulk_linear, check_corners)``.
 """
 from __future__ import annotations
@@ -75,16 +75,16 @@ import types
 import numba
 import numpy as np
 
-from fecrk.fe import cbrt_s, volume_gradients
-from fecrk.forces import (FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE, FAIL_VOLUME)  # noqa: F401 (re-exported)
-from fecrk.forces import (_DBV, _DINT, _E, _F, _KFAIL, _LAM, _MEM, _MOD, _MU, _RHO, _S, _V, _VOL, _VOL0, _X, BATCH,
+from fecrk.elements.hex_ops import cbrt_s, volume_gradients
+from fecrk.elements.hex_fe import (FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE, FAIL_VOLUME)  # noqa: F401 (re-exported)
+from fecrk.elements.hex_fe import (_DBV, _DINT, _E, _F, _KFAIL, _LAM, _MEM, _MOD, _MU, _RHO, _S, _V, _VOL, _VOL0, _X, BATCH,
                           SCRATCH_SIZE, _elastic_batch, _get, _ld3, _materials_batch, _set, _st3, _unstrained_rows,
                           hourglass_batch, hourglass_cell_volume, hourglass_forces_batch, hourglass_scatter,
                           point_time_step, rotate_stress_t, strain_and_rotation, work_and_bulk_viscosity)
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.dispatch import material_update
 
-# Rows of the RK work array past the FE batch scratch (rows of BATCH doubles, as in fecrk.forces); the
+# Rows of the RK work array past the FE batch scratch (rows of BATCH doubles, as in fecrk.elements.hex_fe); the
 # 8-node batch path also uses the FE rows _X, _V (row entries' x and v), _S ... _F, _VOL, _KFAIL
 _RK0 = -(-SCRATCH_SIZE // BATCH)
 _D = _RK0           # 24 rows: dPsi/dX of row entry m, component i at _D + 3 m + i
@@ -102,7 +102,7 @@ FAIL_RK_JACOBIAN = 4  # det F <= 0 at an RK / coupled point (mid-step or end of 
 # Relative margin of the "cannot set the step" test in _rk_range, far above its round-off (1e-15)
 STEP_SLACK = 1e-10
 
-#: FE messages plus the RK one (``fecrk.forces.FAIL_MESSAGES`` is left untouched).
+#: FE messages plus the RK one (``fecrk.elements.hex_fe.FAIL_MESSAGES`` is left untouched).
 FAIL_MESSAGES_RK = dict(FAIL_MESSAGES)
 FAIL_MESSAGES_RK[FAIL_RK_JACOBIAN] = ("non-positive RK deformation-gradient determinant det F "
                                       "(the point's neighbourhood is inverted)")
@@ -258,7 +258,7 @@ def rk_length(g, n):
 #   ``P = J V0 (sigma - qI) F^-T`` (one 3x3 product per point instead of mapping every derivative for
 #   the force), and maps ``g_I = dPsi_I/dX . F^-1`` only for the time-step sums of :func:`rk_length`.
 #
-# The hourglass force is the Walsh-transform form of FB's (see :mod:`fecrk.fe`): transforms A, Bv of
+# The hourglass force is the Walsh-transform form of FB's (see :mod:`fecrk.elements.hex_ops`): transforms A, Bv of
 # the cell's vertex positions and velocities, exact volume and G_k = dV/dA_k, the cell's own uniform
 # velocity gradient L_c = sum_k Bv_k (x) G_k / V, hourglass velocities q_k = Bv_k - L_c A_k (k = 4..7)
 # and nodal forces by the inverse transform of F_k = M G_k (+ a_h q_k for k >= 4),
@@ -266,7 +266,7 @@ def rk_length(g, n):
 # results agree with them to round-off (tests/test_forces_rk.py has a plain numpy reference).
 # The loop takes BATCH points at a time: rows, stress and Piola forces point by point, then the
 # hourglass forces of the batch's cells in the FE kernel's SIMD force phase with zero stress
-# (:func:`fecrk.forces.hourglass_batch`), then the time step, in point order as before.
+# (:func:`fecrk.elements.hex_fe.hourglass_batch`), then the time step, in point order as before.
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -372,7 +372,7 @@ _row_step_sums, _row_step_sums_long = _ordered_and_long(_row_step_sums_py)
 #
 # A batch whose rows all have 8 entries (every RK and coupled point on a regular grid at s <= 1.5,
 # the common case of the coupled method) runs as the FE cells do: a scalar gather of the row nodes,
-# the arithmetic in two loops LLVM vectorises across points (the rules of fecrk.forces), scalar
+# the arithmetic in two loops LLVM vectorises across points (the rules of fecrk.elements.hex_fe), scalar
 # material calls and scatters. Operation for operation it is the scalar loop's arithmetic, so results
 # are the same bit for bit (tests/test_forces_rk.py compares the two paths).
 
@@ -589,7 +589,7 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
               wave_modulus, volume, memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic,
               bulk_linear, force, grad_v, deps, work, simd_rows):
     """The RK / coupled point loop over ``points[start:stop]`` (rows ``rows[start:stop]``), in batches of
-    :data:`fecrk.forces.BATCH` points whose hourglass forces go through the FE kernel's SIMD phase.
+    :data:`fecrk.elements.hex_fe.BATCH` points whose hourglass forces go through the FE kernel's SIMD phase.
 
     ``work`` is scratch of :data:`RK_WORK_SIZE` float64. With ``simd_rows`` a batch whose rows all have
     :data:`ROW8` entries runs in SIMD (the same results bit for bit); otherwise point by point.
@@ -710,7 +710,7 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                     grad_v[2, 1] = L21
                     grad_v[2, 2] = L22
                     vol_mid = j_mid * v0
-                    # fecrk.forces.stress_point_update, unrolled (as the FE loop does)
+                    # fecrk.elements.hex_fe.stress_point_update, unrolled (as the FE loop does)
                     deps[0] = L00 * dt
                     deps[1] = L11 * dt
                     deps[2] = L22 * dt
@@ -798,7 +798,7 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                 e_int += d_int
                 e_bv += d_bv
         # ---- viscous hourglass control on the cells' vertices, exact cell volume: the FE kernel's SIMD
-        # force phase with zero stress (the same Walsh-form arithmetic, see fecrk.forces.hourglass_batch)
+        # force phase with zero stress (the same Walsh-form arithmetic, see fecrk.elements.hex_fe.hourglass_batch)
         if hg_coefficient > 0.0 and n_ok > 0:
             if row8 and _rows_are_cells(points, rows, jb, n_ok, offsets, nodes, cells):
                 # rows _X, _V already hold the cells' vertices (rows in cell order, see _cell_order)
@@ -866,7 +866,7 @@ def rk_point(p, k, geometry, tables, state, materials, controls, scratch, force,
     Adds the point's internal and hourglass nodal forces into ``force`` (n_nodes, 3) (only when it
     does not fail). Returns (internal energy increment, hourglass energy increment,
     bulk-viscosity energy increment (J), stable time step (s), failure code), like
-    :func:`fecrk.forces.fe_point`. The same code as the loop of :func:`rk_forces_serial`.
+    :func:`fecrk.elements.hex_fe.fe_point`. The same code as the loop of :func:`rk_forces_serial`.
     """
     cells, x, v = geometry
     offsets, nodes, psi, dpsi_dX, volume0 = tables
@@ -902,7 +902,7 @@ def rk_forces_serial(points, rows, geometry, tables, state, materials, controls,
 
     Adds into ``force`` (the caller zeroes it; the FE loop adds into the same array). Returns
     (e_int, e_hourglass, e_bulk, dt_min, dt_point, fail_point, fail_code) like
-    :func:`fecrk.forces.fe_forces_serial`; fail_point is -1 when nothing failed.
+    :func:`fecrk.elements.hex_fe.fe_forces_serial`; fail_point is -1 when nothing failed.
     """
     cells, x, v = geometry
     offsets, nodes, psi, dpsi_dX, volume0 = tables
@@ -1061,7 +1061,7 @@ def build_point_tables(cells, X, points, R, rk_tables_for_points):
         X: (N, 3) reference node coordinates (m).
         points: (P,) cell ids; row k of the result belongs to ``points[k]``.
         R: (P,) coupling value per point in [0, 1] (1: pure RK row, 0: pure FE row).
-        rk_tables_for_points: :class:`fecrk.rk.RKTables` (or an (offsets, nodes, psi, dpsi_dX)
+        rk_tables_for_points: :class:`fecrk.meshfree.rk.RKTables` (or an (offsets, nodes, psi, dpsi_dX)
             tuple) at the centroids of ``points`` (:func:`cell_centroids`), in the same order.
 
     Returns:
@@ -1103,7 +1103,7 @@ def build_point_tables(cells, X, points, R, rk_tables_for_points):
 def rk_forces_flat(points, rows, cells, x, v, offsets, nodes, dpsi_dX, volume0, stress, history, wave_modulus,
                    volume, memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic,
                    bulk_linear, force, grad_v, deps, work, simd_rows=True):
-    """:func:`rk_forces_serial` with flat arguments (fast numba dispatch; see fecrk.forces.fe_forces_flat)
+    """:func:`rk_forces_serial` with flat arguments (fast numba dispatch; see fecrk.elements.hex_fe.fe_forces_flat)
     and caller-owned ``work`` (:data:`RK_WORK_SIZE` float64)."""
     return _rk_range(points, rows, 0, points.shape[0], cells, x, v, offsets, nodes, dpsi_dX, volume0, stress,
                      history, wave_modulus, volume, memory, point_part, kinds, params, density, dt,

@@ -65,7 +65,7 @@ are assembled:
   regular grid at s <= 1.5 the rows are FE rows, rho_p = 0 and the correction is zero.
 * ``trace="active"``: the approximation active in the facet's cell; the cell's R is one number, so
   on its facets ``Psi_I = (1 - R_c) N_I + R_c Psi_I^RK`` (5), exactly as its blended row at the
-  centroid (RK values from :func:`fecrk.rk.build_rk_tables` at the facet Gauss points); each exterior
+  centroid (RK values from :func:`fecrk.meshfree.rk.build_rk_tables` at the facet Gauss points); each exterior
   facet belongs to one cell, so (5) is unambiguous. Consistent with tractions distributed by the RK
   functions (which :mod:`fecrk.loads` does not do). The extra boundary term ``b^active - b^FE`` need
   not be orthogonal to A's mesh-dependent null vectors: e.g. the O-grid cylinder at s = 1.01 with an
@@ -97,7 +97,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fecrk.fe import HEX_FACES, volume_gradients
+from fecrk.elements.hex_ops import HEX_FACES, volume_gradients
 
 #: 2-point Gauss abscissae on [-1, 1] (weights 1).
 GAUSS2 = np.array([-1.0, 1.0]) / np.sqrt(3.0)
@@ -194,13 +194,13 @@ def boundary_shape_integrals(node_X, node_h, support, cells, R, quads, owners=No
         trace: "fe" (the bilinear facet functions everywhere; default, see the module doc) or
             "active" (Eq. 5: the blended function of the facet's cell).
         order: Gauss points per direction on each facet (2: exact for the FE trace).
-        rk_tables: optional prebuilt :class:`fecrk.rk.RKTables` at the facet Gauss points of the
+        rk_tables: optional prebuilt :class:`fecrk.meshfree.rk.RKTables` at the facet Gauss points of the
             facets with R > 0 (in the order of :func:`facet_quadrature`), to skip the RK build.
 
     Returns:
         float64 (N, 3), m^2.
     """
-    from fecrk.rk import build_rk_tables
+    from fecrk.meshfree.rk import build_rk_tables
     if trace not in ("active", "fe"):
         raise ValueError(f"trace = {trace!r}: use 'active' or 'fe'")
     X = np.ascontiguousarray(node_X, dtype=np.float64)
@@ -502,7 +502,7 @@ def vci_correct(tables, points, cells, X, fe_points, b, *, rtol=1e-13, maxiter=2
     """RK / coupled tables whose gradients satisfy the integration constraint (1) for every node.
 
     Args:
-        tables: ``(offsets, nodes, psi, dpsi_dX, volume0)`` of :func:`fecrk.forces_rk.build_point_tables`.
+        tables: ``(offsets, nodes, psi, dpsi_dX, volume0)`` of :func:`fecrk.elements.hex_rk.build_point_tables`.
         points: (P,) cell ids of the rows (row k is cell ``points[k]``); only checked against fe_points.
         cells: (C, 8) FB cell table; X: (N, 3) reference coordinates (m).
         fe_points: cell ids of the FE Gauss points (all cells not in ``points``; ``solver.fe_points``).

@@ -64,8 +64,8 @@ def kernel_costs(solver, reps: int = 200) -> dict:
     alone and subtracted), with the last step's dt: the material update, hourglass and time-step work
     of a real step. Returns ``fe_kernel_ns_per_point``, ``rk_kernel_ns_per_point`` and their ratio.
     """
-    from fecrk import forces
-    from fecrk.forces_rk import RK_WORK_SIZE, rk_forces_flat
+    from fecrk.elements import hex_fe
+    from fecrk.elements.hex_rk import RK_WORK_SIZE, rk_forces_flat
     rk = solver.rk
     points = rk.points
     if points.size == 0:
@@ -79,8 +79,8 @@ def kernel_costs(solver, reps: int = 200) -> dict:
     offsets, nodes, _, dpsi_dX, volume0 = rk.tables
     grad_v, deps = np.zeros((3, 3)), np.zeros(6)
     rk_work = np.empty(RK_WORK_SIZE)
-    # the SIMD FE kernel takes a caller-owned scratch buffer (fecrk.forces.SCRATCH_SIZE); the scalar one none
-    fe_scratch = (np.empty(forces.SCRATCH_SIZE),) if hasattr(forces, "SCRATCH_SIZE") else ()
+    # the SIMD FE kernel takes a caller-owned scratch buffer (fecrk.elements.hex_fe.SCRATCH_SIZE); the scalar one none
+    fe_scratch = (np.empty(hex_fe.SCRATCH_SIZE),) if hasattr(forces, "SCRATCH_SIZE") else ()
 
     def restore():
         for w, p in zip(work, pristine):
@@ -88,7 +88,7 @@ def kernel_costs(solver, reps: int = 200) -> dict:
 
     def fe_pass():
         restore()
-        forces.fe_forces_flat(points, cells, x, v, *work, *mats, dt, hg, bq, bl, bool(o.check_corners), force,
+        hex_fe.fe_forces_flat(points, cells, x, v, *work, *mats, dt, hg, bq, bl, bool(o.check_corners), force,
                               *fe_scratch)
 
     def rk_pass():

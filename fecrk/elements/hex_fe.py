@@ -6,7 +6,7 @@ Jaumann rate integrated with an exactly orthogonal rotation), material update, b
 forces, the point's stable time step and the energy increments.
 
 The loop runs in SIMD batches of :data:`BATCH` cells (see the comment above it): the arithmetic of
-the operators of :mod:`fecrk.fe`, written out so that LLVM vectorises it across cells, between
+the operators of :mod:`fecrk.elements.hex_ops`, written out so that LLVM vectorises it across cells, between
 scalar gathers, material calls and scatters. Results equal one point at a time, bit for bit.
 
 Kernels take flat arrays grouped in tuples (DOLFINx custom-assembler style):
@@ -19,7 +19,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fecrk.fe import (_dot_t, _face_area2, cbrt_s, cross_t, distortion_row_t, inverse_butterfly_t,
+from fecrk.elements.hex_ops import (_dot_t, _face_area2, cbrt_s, cross_t, distortion_row_t, inverse_butterfly_t,
                       min_corner_jacobian_t, velocity_gradient_i, volume_derivatives_i, walsh_forward_t)
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.dispatch import material_update
@@ -322,7 +322,7 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
         q, tr_d, d_int, d_bv = work_and_bulk_viscosity(w, c, dt, bulk_quadratic, bulk_linear)
         # end-of-step dV/dA and the exact volume
         G1, G2, G3, G4, G5, G6, vol = volume_derivatives_i(A1, A2, A3, A4, A5, A6)
-        # fecrk.fe.jacobian_surely_positive_t, written out
+        # fecrk.elements.hex_ops.jacobian_surely_positive_t, written out
         r23 = cross_t(A2, A3)
         bound = (distortion_row_t(r23, A4, A5, A6, A7) + distortion_row_t(cross_t(A3, A1), A4, A5, A6, A7)
                  + distortion_row_t(cross_t(A1, A2), A4, A5, A6, A7))
@@ -342,7 +342,7 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
         power, dt_hg = _hourglass_nodal(w, c, (A1, A2, A3, A4, A5, A6, A7), (B1, B2, B3, B4, B5, B6, B7),
                                         (G1, G2, G3, G4, G5, G6), vol, rho, v0, c_wave, hg_coefficient,
                                         (m00, m01, m02, m10, m11, m12, m20, m21, m22))
-        # stable step: L = V / A_max (fecrk.fe.max_face_area_t, written out)
+        # stable step: L = V / A_max (fecrk.elements.hex_ops.max_face_area_t, written out)
         a = _fmax(_face_area2(A2, A6, A3, A5, -1.0), _face_area2(A2, A6, A3, A5, 1.0))
         a = _fmax(a, _fmax(_face_area2(A3, A4, A1, A6, -1.0), _face_area2(A3, A4, A1, A6, 1.0)))
         a = _fmax(a, _fmax(_face_area2(A1, A5, A2, A4, -1.0), _face_area2(A1, A5, A2, A4, 1.0)))
@@ -482,7 +482,7 @@ def _trapezoid_rows(w, c, j, Hk, qk, power):
 
 @numba.njit(cache=True)
 def _corner_jacobian(x, cells, p):
-    """:func:`fecrk.fe.min_corner_jacobian_t` of cell ``p`` read from the node array."""
+    """:func:`fecrk.elements.hex_ops.min_corner_jacobian_t` of cell ``p`` read from the node array."""
     n0, n1, n2, n3 = cells[p, 0], cells[p, 1], cells[p, 2], cells[p, 3]
     n4, n5, n6, n7 = cells[p, 4], cells[p, 5], cells[p, 6], cells[p, 7]
     return min_corner_jacobian_t((x[n0, 0], x[n0, 1], x[n0, 2]), (x[n1, 0], x[n1, 1], x[n1, 2]),
@@ -500,7 +500,7 @@ def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, v
     Per point: the mid-step velocity gradient, Hughes-Winget rotation, material update, bulk
     viscosity, then ``f_int = B^T (sigma - q I) V`` at the end-of-step geometry plus FB viscous
     hourglass forces, the stable time step and the energy increments (the arithmetic of
-    :func:`fecrk.fe.volume_derivatives_t` and friends, operation for operation). ``w`` is scratch
+    :func:`fecrk.elements.hex_ops.volume_derivatives_t` and friends, operation for operation). ``w`` is scratch
     of :data:`SCRATCH_SIZE` float64. Nodal forces are added into ``fout[cells[p, I]]`` when
     ``scatter``, else written to ``fout[8 k + I]`` for the k-th point of ``points``.
 

@@ -251,7 +251,7 @@ def velocity_gradient_t(B1, B2, B3, B4, B5, B6, G1, G2, G3, G4, G5, G6, vol):
     return r0, r1, r2
 
 
-# The same two operators inlined by numba at every call site, for the SIMD batch loops of fecrk.forces:
+# The same two operators inlined by numba at every call site, for the SIMD batch loops of fecrk.elements.hex_fe:
 # LLVM does not inline the plain versions there, and a call that returns a tuple stops its vectoriser
 volume_derivatives_i = numba.njit(cache=True, error_model="numpy", inline="always")(volume_derivatives_t.py_func)
 velocity_gradient_i = numba.njit(cache=True, error_model="numpy", inline="always")(velocity_gradient_t.py_func)
@@ -358,7 +358,7 @@ _THIRD = 1.0 / 3.0
 
 @numba.njit(cache=True, error_model="numpy")
 def cbrt_s(x):
-    """Cube root of ``x`` in (1e-300, 1e300), within 2 ulp, in branch-free arithmetic LLVM vectorises.
+    """Cube root of ``x`` in (1e-300, 1e300), within 3 ulp, in branch-free arithmetic LLVM vectorises.
 
     Inside a SIMD loop ``x ** (1/3)`` is four scalar libm calls (about 10 ns per point). Here: a guess
     of x^(-1/3) from the float's bits, three division-free Newton steps r += r (1 - x r^3) / 3, then

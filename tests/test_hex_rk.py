@@ -1,4 +1,4 @@
-"""Tests of fecrk.forces_rk: the RK / coupled Gauss-point force kernel.
+"""Tests of fecrk.elements.hex_rk: the RK / coupled Gauss-point force kernel.
 
 Each test asserts numbers that would change if the maths were wrong: the patch test (linear velocity
 -> exact L at RK and blended points on a distorted grid), linear consistency of the internal force,
@@ -9,9 +9,10 @@ eigenvalue of the assembled system.
 import numpy as np
 import pytest
 
-from fecrk import forces, rk
-from fecrk import forces_rk as frk
-from fecrk.fe import volume_gradients
+from fecrk.elements import hex_fe
+from fecrk.meshfree import rk
+from fecrk.elements import hex_rk
+from fecrk.elements.hex_ops import volume_gradients
 from fecrk.materials import LinearElastic
 
 D2FB = np.array([0, 1, 3, 2, 4, 5, 7, 6])  # DOLFINx tensor-product vertex order -> FB order
@@ -37,7 +38,7 @@ def both_paths(tables, cells, x, v, state, mats, ctrl, rows=None):
     for simd in (True, False):
         st = tuple(a.copy() for a in state)
         force = np.zeros_like(x)
-        res = frk.rk_forces_serial(points, rows, (cells, x, v), tables, st, mats, ctrl, force, simd)
+        res = hex_rk.rk_forces_serial(points, rows, (cells, x, v), tables, st, mats, ctrl, force, simd)
         out.append((res, force, st))
     return out
 
@@ -78,7 +79,7 @@ def test_simd_rows_equal_point_by_point_loop_bit_for_bit(material):
             a[sl] = a[sl][::-1]
     for tab in (tables, shuffled):
         (r_simd, f_simd, st_simd), (r_loop, f_loop, st_loop) = both_paths(tab, cells, x, v, state, mats, ctrl)
-        assert r_simd[6] == frk.FAIL_NONE
+        assert r_simd[6] == hex_rk.FAIL_NONE
         assert r_simd == r_loop
         np.testing.assert_array_equal(f_simd, f_loop)
         for a, b in zip(st_simd, st_loop):
@@ -104,7 +105,7 @@ def test_simd_rows_report_the_same_failure_as_the_loop():
     (r_simd, f_simd, _), (r_loop, f_loop, _) = both_paths(tables, cells, x, np.zeros_like(X),
                                                          make_state(nc, SIGMA0), make_materials(nc),
                                                          controls(1e-6, 0.1))
-    assert r_simd[5] == r_loop[5] == bad and r_simd[6] == r_loop[6] == frk.FAIL_RK_JACOBIAN
+    assert r_simd[5] == r_loop[5] == bad and r_simd[6] == r_loop[6] == hex_rk.FAIL_RK_JACOBIAN
     assert r_simd[:3] == r_loop[:3]
     np.testing.assert_array_equal(f_simd, f_loop)
 
@@ -130,9 +131,9 @@ def hex_grid(n, spacing=(1.0, 1.0, 1.0), jitter=0.0, seed=0):
 
 
 def point_tables(X, cells, points, support, R=1.0):
-    Xc = frk.cell_centroids(cells[points], X)
+    Xc = hex_rk.cell_centroids(cells[points], X)
     T = rk.build_rk_tables(X, rk.nodal_spacing(X, cells), Xc, support)
-    return frk.build_point_tables(cells, X, points, R, T)
+    return hex_rk.build_point_tables(cells, X, points, R, T)
 
 
 def make_state(num_cells, stress0=None, volume0=None):
@@ -187,18 +188,18 @@ def test_det_inv3_and_max_eigenvalue_match_numpy():
     F = np.eye(3) + 0.4 * rng.standard_normal((3, 3))
     F *= np.sign(np.linalg.det(F))
     Finv = np.empty((3, 3))
-    det = frk.det_inv3(F, Finv)
+    det = hex_rk.det_inv3(F, Finv)
     assert det == pytest.approx(np.linalg.det(F), rel=1e-14)
     np.testing.assert_allclose(Finv, np.linalg.inv(F), rtol=0, atol=1e-13 * np.abs(np.linalg.inv(F)).max())
     Fbad = -np.eye(3)
-    assert frk.det_inv3(Fbad, Finv) == -1.0
+    assert hex_rk.det_inv3(Fbad, Finv) == -1.0
     for _ in range(20):
         B = rng.standard_normal((3, 3))
         S = B @ B.T
-        lam = frk.sym3_max_eigenvalue(S[0, 0], S[1, 1], S[2, 2], S[0, 1], S[1, 2], S[0, 2])
+        lam = hex_rk.sym3_max_eigenvalue(S[0, 0], S[1, 1], S[2, 2], S[0, 1], S[1, 2], S[0, 2])
         assert lam == pytest.approx(np.linalg.eigvalsh(S)[-1], rel=1e-12)
-    assert frk.sym3_max_eigenvalue(2.0, 5.0, 3.0, 0.0, 0.0, 0.0) == 5.0
-    assert frk.sym3_max_eigenvalue(4.0, 4.0, 4.0, 0.0, 0.0, 0.0) == 4.0
+    assert hex_rk.sym3_max_eigenvalue(2.0, 5.0, 3.0, 0.0, 0.0, 0.0) == 5.0
+    assert hex_rk.sym3_max_eigenvalue(4.0, 4.0, 4.0, 0.0, 0.0, 0.0) == 4.0
 
 
 def test_max_eigenvalue_upper_bound_is_tight_and_never_below():
@@ -216,12 +217,12 @@ def test_max_eigenvalue_upper_bound_is_tight_and_never_below():
                 cases.append(5e3 * (Q * np.asarray(lam)) @ Q.T)
     for S in cases:
         args = (S[0, 0], S[1, 1], S[2, 2], S[0, 1], S[1, 2], S[0, 2])
-        lam = frk.sym3_max_eigenvalue(*args)
-        upper = frk.sym3_max_eigenvalue_upper(*args)
+        lam = hex_rk.sym3_max_eigenvalue(*args)
+        upper = hex_rk.sym3_max_eigenvalue_upper(*args)
         q = np.trace(S) / 3.0
         p = np.sqrt(np.sum((S - q * np.eye(3)) ** 2) / 6.0)
         assert lam <= upper <= lam + 2.5e-7 * p + 1e-15 * abs(lam)
-    assert frk.sym3_max_eigenvalue_upper(2.0, 5.0, 3.0, 0.0, 0.0, 0.0) == 5.0
+    assert hex_rk.sym3_max_eigenvalue_upper(2.0, 5.0, 3.0, 0.0, 0.0, 0.0) == 5.0
 
 
 @pytest.mark.parametrize("length", [8, 27, 125])
@@ -237,7 +238,7 @@ def test_long_row_sums_equal_ordered_sums_to_round_off(length):
     k0, k1 = 3, 3 + length
     F_ref = x[nodes[k0:k1]].T @ dpsi[k0:k1]
     S_ref = v[nodes[k0:k1]].T @ dpsi[k0:k1]
-    for fn in (frk._row_deformation, frk._row_deformation_long):
+    for fn in (hex_rk._row_deformation, hex_rk._row_deformation_long):
         F, S = fn(nodes, dpsi, x, v, k0, k1)
         np.testing.assert_allclose(np.reshape(F, (3, 3)), F_ref, rtol=0, atol=1e-13 * np.abs(F_ref).max())
         np.testing.assert_allclose(np.reshape(S, (3, 3)), S_ref, rtol=0, atol=1e-13 * np.abs(S_ref).max())
@@ -245,13 +246,13 @@ def test_long_row_sums_equal_ordered_sums_to_round_off(length):
     g = dpsi[k0:k1] @ np.reshape(Finv, (3, 3))
     G = g.T @ g
     ref = (G[0, 0], G[1, 1], G[2, 2], G[0, 1], G[1, 2], G[0, 2], np.linalg.norm(g, axis=1).sum())
-    ordered = frk._row_step_sums(dpsi, k0, k1, Finv)
-    long = frk._row_step_sums_long(dpsi, k0, k1, Finv)
+    ordered = hex_rk._row_step_sums(dpsi, k0, k1, Finv)
+    long = hex_rk._row_step_sums_long(dpsi, k0, k1, Finv)
     np.testing.assert_allclose(ordered, ref, rtol=1e-13)
     np.testing.assert_allclose(long, ref, rtol=1e-13)
-    assert "fastmath" in frk._row_step_sums_long.targetoptions
-    assert "fastmath" not in frk._row_step_sums.targetoptions
-    assert frk._row_step_sums_long.py_func.__qualname__ != frk._row_step_sums.py_func.__qualname__
+    assert "fastmath" in hex_rk._row_step_sums_long.targetoptions
+    assert "fastmath" not in hex_rk._row_step_sums.targetoptions
+    assert hex_rk._row_step_sums_long.py_func.__qualname__ != hex_rk._row_step_sums.py_func.__qualname__
 
 
 @pytest.mark.parametrize("tr_d", [0.0, 3.0, -40.0, -4e4])
@@ -260,9 +261,9 @@ def test_step_exceeds_agrees_with_point_time_step(tr_d):
     rho, modulus, bq, bl = 2400.0, 3.3e10, 1.5, 0.06
     c = np.sqrt(modulus / rho)
     for length in (1e-3, 0.02, 0.5):
-        dt = forces.point_time_step(length, 1.0, modulus, rho, tr_d, bq, bl)
+        dt = hex_fe.point_time_step(length, 1.0, modulus, rho, tr_d, bq, bl)
         for factor in (0.5, 1.0 - 1e-9, 1.0 + 1e-9, 2.0):
-            assert frk.step_exceeds(length, c, tr_d, bq, bl, factor * dt) == (factor < 1.0)
+            assert hex_rk.step_exceeds(length, c, tr_d, bq, bl, factor * dt) == (factor < 1.0)
 
 
 def test_loop_step_is_the_exact_minimum_over_points():
@@ -286,13 +287,13 @@ def test_loop_step_is_the_exact_minimum_over_points():
         singles = []
         for p in points:
             st = tuple(a.copy() for a in state)
-            out = frk.rk_point(p, p, (cells, x, v), tables, st, make_materials(nc), ctrl,
-                               frk.make_rk_scratch(0), np.zeros_like(X))
+            out = hex_rk.rk_point(p, p, (cells, x, v), tables, st, make_materials(nc), ctrl,
+                               hex_rk.make_rk_scratch(0), np.zeros_like(X))
             singles.append(out[3])
         st = tuple(a.copy() for a in state)
-        out = frk.rk_forces_serial(points, points, (cells, x, v), tables, st, make_materials(nc), ctrl,
+        out = hex_rk.rk_forces_serial(points, points, (cells, x, v), tables, st, make_materials(nc), ctrl,
                                    np.zeros_like(X))
-        assert out[6] == forces.FAIL_NONE
+        assert out[6] == hex_fe.FAIL_NONE
         assert out[3] == min(singles) and out[4] == int(np.argmin(singles))
 
 
@@ -303,25 +304,25 @@ def test_loop_step_is_the_exact_minimum_over_points():
 def test_fe_row_is_uniform_gradient_and_reproduces_linear_fields():
     X, cells = hex_grid(2, jitter=0.5, seed=4)
     Xe = X[cells[3]]
-    N, dN, vol = frk.fe_row(Xe)
+    N, dN, vol = hex_rk.fe_row(Xe)
     b = np.empty((8, 3))
     assert vol == pytest.approx(volume_gradients(Xe, b))
     np.testing.assert_array_equal(N, 0.125)
     np.testing.assert_allclose(dN.sum(axis=0), 0.0, atol=1e-15)
     np.testing.assert_allclose(Xe.T @ dN, np.eye(3), atol=1e-14)
     with pytest.raises(ValueError, match="non-positive"):
-        frk.fe_row(Xe[[4, 5, 6, 7, 0, 1, 2, 3]])  # upside down: negative volume
+        hex_rk.fe_row(Xe[[4, 5, 6, 7, 0, 1, 2, 3]])  # upside down: negative volume
 
 
 def test_blend_rows_union_partition_of_unity_and_end_values():
     X, cells = hex_grid(4, jitter=0.4, seed=2)
     p = 21
-    T = rk.build_rk_tables(X, rk.nodal_spacing(X, cells), frk.cell_centroids(cells[[p]], X), 1.6)
+    T = rk.build_rk_tables(X, rk.nodal_spacing(X, cells), hex_rk.cell_centroids(cells[[p]], X), 1.6)
     rk_nodes, rk_psi, rk_dpsi = T.nodes, T.psi, T.dpsi_dX
-    N, dN, _ = frk.fe_row(X[cells[p]])
+    N, dN, _ = hex_rk.fe_row(X[cells[p]])
     Xc = X[cells[p]].mean(axis=0)
     for R in (0.0, 0.3, 1.0):
-        nodes, psi, dpsi = frk.blend_rows(cells[p], dN, rk_nodes, rk_psi, rk_dpsi, R)
+        nodes, psi, dpsi = hex_rk.blend_rows(cells[p], dN, rk_nodes, rk_psi, rk_dpsi, R)
         assert len(np.unique(nodes)) == len(nodes)
         assert psi.sum() == pytest.approx(1.0, abs=1e-14)
         np.testing.assert_allclose(psi @ X[nodes], Xc, atol=1e-13)        # value reproduction
@@ -335,19 +336,19 @@ def test_blend_rows_union_partition_of_unity_and_end_values():
         else:
             assert set(nodes) == set(rk_nodes) | set(cells[p])
     with pytest.raises(ValueError, match="R"):
-        frk.blend_rows(cells[p], dN, rk_nodes, rk_psi, rk_dpsi, 1.5)
+        hex_rk.blend_rows(cells[p], dN, rk_nodes, rk_psi, rk_dpsi, 1.5)
 
 
 def test_build_point_tables_rows_match_blend_rows():
     X, cells = hex_grid(4, jitter=0.4, seed=2)
     points = np.array([5, 21, 40, 63])
     R = np.array([1.0, 0.3, 0.0, 0.7])
-    T = rk.build_rk_tables(X, rk.nodal_spacing(X, cells), frk.cell_centroids(cells[points], X), 2.0)
-    off, nodes, psi, dpsi, V0 = frk.build_point_tables(cells, X, points, R, T)
+    T = rk.build_rk_tables(X, rk.nodal_spacing(X, cells), hex_rk.cell_centroids(cells[points], X), 2.0)
+    off, nodes, psi, dpsi, V0 = hex_rk.build_point_tables(cells, X, points, R, T)
     for k, p in enumerate(points):
-        _, dN, vol = frk.fe_row(X[cells[p]])
+        _, dN, vol = hex_rk.fe_row(X[cells[p]])
         sl = slice(T.offsets[k], T.offsets[k + 1])
-        n_ref, psi_ref, d_ref = frk.blend_rows(cells[p], dN, T.nodes[sl], T.psi[sl], T.dpsi_dX[sl], R[k])
+        n_ref, psi_ref, d_ref = hex_rk.blend_rows(cells[p], dN, T.nodes[sl], T.psi[sl], T.dpsi_dX[sl], R[k])
         row = slice(off[k], off[k + 1])
         np.testing.assert_array_equal(nodes[row], n_ref)
         np.testing.assert_array_equal(psi[row], psi_ref)
@@ -355,7 +356,7 @@ def test_build_point_tables_rows_match_blend_rows():
         assert V0[k] == vol
     assert np.diff(off)[2] == 8
     with pytest.raises(ValueError, match="R must be in"):
-        frk.build_point_tables(cells, X, points, [1.0, -0.1, 0.0, 0.5], T)
+        hex_rk.build_point_tables(cells, X, points, [1.0, -0.1, 0.0, 0.5], T)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -377,12 +378,12 @@ def test_patch_linear_velocity_gives_exact_gradient(support, R):
     geometry = (cells, x, v)
     state = make_state(nc)
     mats = make_materials(nc)
-    scratch = frk.make_rk_scratch(int(np.diff(tables[0]).max()))
+    scratch = hex_rk.make_rk_scratch(int(np.diff(tables[0]).max()))
     force = np.zeros_like(X)
     worst = 0.0
     for k, p in enumerate(points):
-        out = frk.rk_point(p, k, geometry, tables, state, mats, controls(dt), scratch, force)
-        assert out[4] == frk.FAIL_NONE
+        out = hex_rk.rk_point(p, k, geometry, tables, state, mats, controls(dt), scratch, force)
+        assert out[4] == hex_rk.FAIL_NONE
         L, deps = scratch[2], scratch[3]
         worst = max(worst, np.abs(L - A_GEN).max() / np.abs(A_GEN).max())
         np.testing.assert_allclose(deps, voigt(0.5 * (A_GEN + A_GEN.T)) * dt, rtol=0,
@@ -402,9 +403,9 @@ def test_constant_stress_forces_are_linearly_consistent(support, R):
     for x in (X, warp(X)):
         state = make_state(nc, sigma0)
         force = np.zeros_like(X)
-        out = frk.rk_forces_serial(points, points, (cells, x, np.zeros_like(X)), tables, state,
+        out = hex_rk.rk_forces_serial(points, points, (cells, x, np.zeros_like(X)), tables, state,
                                    make_materials(nc), controls(0.0), force)
-        assert out[6] == frk.FAIL_NONE and out[5] == -1
+        assert out[6] == hex_rk.FAIL_NONE and out[5] == -1
         vol = state[3].sum()
         scale = np.abs(sigma0).max() * vol
         np.testing.assert_allclose(force.sum(axis=0), 0.0, atol=1e-12 * scale)
@@ -434,18 +435,18 @@ def fe_and_rk(X, cells, x, v, dt, stress0, support=1.01, hourglass=0.1, bq=1.5, 
     geometry = (cells, x, v)
     st_fe, st_rk = make_state(nc, stress0, tables[4]), make_state(nc, stress0)
     mats = make_materials(nc)
-    scratch_rk = frk.make_rk_scratch(int(np.diff(tables[0]).max()))
+    scratch_rk = hex_rk.make_rk_scratch(int(np.diff(tables[0]).max()))
     fl = np.empty((8, 3))
     lam, mu = MAT.lame
     res = []
     for p in points:
         s_before = st_fe[0][p].copy()
-        out_fe = forces.fe_point(p, geometry, st_fe, mats, ctrl, fl)
+        out_fe = hex_fe.fe_point(p, geometry, st_fe, mats, ctrl, fl)
         f_fe = np.zeros_like(X)
         np.add.at(f_fe, cells[p], fl)
         deps_fe = hooke_strain_increment(st_fe, p, s_before, lam, mu, geometry, dt)
         f_rk = np.zeros_like(X)
-        out_rk = frk.rk_point(p, p, geometry, tables, st_rk, mats, ctrl, scratch_rk, f_rk)
+        out_rk = hex_rk.rk_point(p, p, geometry, tables, st_rk, mats, ctrl, scratch_rk, f_rk)
         res.append((out_fe, out_rk, f_fe, f_rk, deps_fe, scratch_rk[3].copy()))
     return res, st_fe, st_rk, tables
 
@@ -454,8 +455,8 @@ def hooke_strain_increment(st, p, s_before, lam, mu, geometry, dt):
     """FE strain increment of point p recomputed from the mid-step uniform gradient (test only)."""
     cells, x, v = geometry
     b = np.zeros((8, 3))
-    from fecrk import fe
-    vol = fe.volume_gradients(x[cells[p]] - 0.5 * dt * v[cells[p]], b)
+    from fecrk.elements import hex_ops
+    vol = hex_ops.volume_gradients(x[cells[p]] - 0.5 * dt * v[cells[p]], b)
     L = v[cells[p]].T @ b / vol
     E = 0.5 * (L + L.T) * dt
     return np.array([E[0, 0], E[1, 1], E[2, 2], E[0, 1], E[1, 2], E[2, 0]])
@@ -463,7 +464,7 @@ def hooke_strain_increment(st, p, s_before, lam, mu, geometry, dt):
 
 def assert_same(res, st_fe, st_rk, rtol=1e-12, same_dt=True):
     for out_fe, out_rk, f_fe, f_rk, deps_fe, deps_rk in res:
-        assert out_fe[4] == out_rk[4] == forces.FAIL_NONE
+        assert out_fe[4] == out_rk[4] == hex_fe.FAIL_NONE
         np.testing.assert_allclose(f_rk, f_fe, rtol=0, atol=rtol * np.abs(f_fe).max())
         np.testing.assert_allclose(deps_rk, deps_fe, rtol=0, atol=rtol * np.abs(deps_fe).max())
         e_scale = abs(out_fe[0]) + abs(out_fe[2])   # energies: hourglass is round-off here
@@ -485,7 +486,7 @@ def test_rk_at_s101_equals_fe_on_regular_grid(motion):
 
     Forces, strain increments, stresses, volumes and energies agree to round-off; the time step too
     while the cells stay boxes (uniaxial). A sheared cell (general affine) is a parallelepiped, where
-    FE's V / A_max and the RK length (gradient based, see fecrk.forces_rk) differ by design.
+    FE's V / A_max and the RK length (gradient based, see fecrk.elements.hex_rk) differ by design.
     """
     X, cells = hex_grid((3, 4, 3), spacing=(0.10, 0.12, 0.09))
     dt = 2e-6
@@ -544,14 +545,14 @@ def test_rigid_rotation_gives_zero_strain_and_rotates_prestress(support, R):
     x_new = x_old @ Q.T
     v = (x_new - x_old) / dt
     state = make_state(nc, SIGMA0)
-    scratch = frk.make_rk_scratch(int(np.diff(tables[0]).max()))
+    scratch = hex_rk.make_rk_scratch(int(np.diff(tables[0]).max()))
     force = np.zeros_like(X)
     expected = voigt(Q @ tensor(SIGMA0) @ Q.T)
     err = 0.0
     for p in points:
-        out = frk.rk_point(p, p, (cells, x_new, v), tables, state, make_materials(nc), controls(dt),
+        out = hex_rk.rk_point(p, p, (cells, x_new, v), tables, state, make_materials(nc), controls(dt),
                            scratch, force)
-        assert out[4] == frk.FAIL_NONE
+        assert out[4] == hex_rk.FAIL_NONE
         assert np.abs(scratch[3]).max() < 1e-12
         err = max(err, np.abs(state[0][p] - expected).max() / np.abs(SIGMA0).max())
         assert abs(out[0]) < 1e-12 * np.abs(SIGMA0).max() * state[3][p]
@@ -567,20 +568,20 @@ def test_hourglass_mode_is_resisted_and_linear_field_is_not():
     p = 21  # an interior cell
     points = np.array([p])
     tables = point_tables(X, cells, points, 1.6)
-    scratch = frk.make_rk_scratch(int(np.diff(tables[0]).max()))
+    scratch = hex_rk.make_rk_scratch(int(np.diff(tables[0]).max()))
     dt = 1e-6
     gamma_base = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0])  # xi*eta*zeta mode
     v = np.zeros_like(X)
     v[cells[p], 1] = 0.5 * gamma_base
     force = np.zeros_like(X)
-    out = frk.rk_point(p, 0, (cells, X + 0.5 * dt * v, v), tables, make_state(nc),
+    out = hex_rk.rk_point(p, 0, (cells, X + 0.5 * dt * v, v), tables, make_state(nc),
                        make_materials(nc), controls(dt, hourglass=0.1), scratch, force)
-    assert out[4] == frk.FAIL_NONE
+    assert out[4] == hex_rk.FAIL_NONE
     assert out[1] > 0.0
     # the hourglass force is the cell's: it sits on its 8 vertices and does the dissipated work
     f_hg = force.copy()
     force0 = np.zeros_like(X)
-    frk.rk_point(p, 0, (cells, X + 0.5 * dt * v, v), tables, make_state(nc), make_materials(nc),
+    hex_rk.rk_point(p, 0, (cells, X + 0.5 * dt * v, v), tables, make_state(nc), make_materials(nc),
                  controls(dt, hourglass=0.0), scratch, force0)
     f_hg -= force0
     others = np.setdiff1d(np.arange(len(X)), cells[p])
@@ -591,7 +592,7 @@ def test_hourglass_mode_is_resisted_and_linear_field_is_not():
     # a linear field: no hourglass power
     x, vl = linear_motion(X, 10.0 * A_GEN, C_GEN, dt)
     force = np.zeros_like(X)
-    out = frk.rk_point(p, 0, (cells, x, vl), tables, make_state(nc), make_materials(nc),
+    out = hex_rk.rk_point(p, 0, (cells, x, vl), tables, make_state(nc), make_materials(nc),
                        controls(dt, hourglass=0.1), scratch, force)
     rho_c = np.sqrt(MAT.density * MAT.wave_modulus())
     ref = 0.1 * rho_c * np.abs(vl).max() ** 2 * dt  # hourglass energy scale of an O(1) mode (J / m^2)
@@ -606,27 +607,27 @@ def test_inverted_point_returns_failure_code_not_nan():
     x = X.copy()
     x[:, 2] *= -1.0   # mirror: det F = -1 everywhere
     force = np.zeros_like(X)
-    out = frk.rk_forces_serial(points, points, (cells, x, np.zeros_like(X)), tables, make_state(nc),
+    out = hex_rk.rk_forces_serial(points, points, (cells, x, np.zeros_like(X)), tables, make_state(nc),
                                make_materials(nc), controls(1e-6), force)
-    assert out[6] == frk.FAIL_RK_JACOBIAN and out[5] == 0
+    assert out[6] == hex_rk.FAIL_RK_JACOBIAN and out[5] == 0
     assert np.all(np.isfinite(force)) and np.abs(force).max() == 0.0
-    assert frk.FAIL_RK_JACOBIAN not in forces.FAIL_MESSAGES
-    assert "det F" in frk.FAIL_MESSAGES_RK[frk.FAIL_RK_JACOBIAN]
+    assert hex_rk.FAIL_RK_JACOBIAN not in hex_fe.FAIL_MESSAGES
+    assert "det F" in hex_rk.FAIL_MESSAGES_RK[hex_rk.FAIL_RK_JACOBIAN]
     # only one point inverted (mid-step already): its id is reported, earlier points were added
     x = X.copy()
     v = np.zeros_like(X)
     bad = 13
     x[cells[bad]] = X[cells[bad]].mean(axis=0) - 2.0 * (X[cells[bad]] - X[cells[bad]].mean(axis=0))
-    out = frk.rk_forces_serial(points, points, (cells, x, v), tables, make_state(nc, SIGMA0),
+    out = hex_rk.rk_forces_serial(points, points, (cells, x, v), tables, make_state(nc, SIGMA0),
                                make_materials(nc), controls(1e-6), np.zeros_like(X))
-    assert out[5] == bad and out[6] == frk.FAIL_RK_JACOBIAN
+    assert out[5] == bad and out[6] == hex_rk.FAIL_RK_JACOBIAN
     # a non-finite material response is FAIL_MATERIAL (geometry fine, stress state poisoned)
     state = make_state(nc)
     state[0][4, 1] = np.nan
     force = np.zeros_like(X)
-    out = frk.rk_forces_serial(points, points, (cells, X, np.zeros_like(X)), tables, state,
+    out = hex_rk.rk_forces_serial(points, points, (cells, X, np.zeros_like(X)), tables, state,
                                make_materials(nc), controls(1e-6), force)
-    assert out[6] == frk.FAIL_MATERIAL and out[5] == 4
+    assert out[6] == hex_rk.FAIL_MATERIAL and out[5] == 4
     assert np.all(np.isfinite(force))
 
 
@@ -671,7 +672,7 @@ def test_time_step_estimate_against_assembled_eigenvalue(jitter):
     ratios = {}
     for support in (1.01, 1.6, 2.0):
         tables = point_tables(X, cells, points, support)
-        out = frk.rk_forces_serial(points, points, (cells, X.copy(), np.zeros_like(X)), tables,
+        out = hex_rk.rk_forces_serial(points, points, (cells, X.copy(), np.zeros_like(X)), tables,
                                    make_state(nc), make_materials(nc), controls(0.0), np.zeros_like(X))
         ratios[support] = critical_dt(X, cells, tables, points) / out[3]
     print(f"jitter {jitter}: dt_crit / min dt_p = " + ", ".join(f"s={s}: {r:.3f}" for s, r in ratios.items()))
@@ -680,7 +681,7 @@ def test_time_step_estimate_against_assembled_eigenvalue(jitter):
     if jitter == 0.0:
         # regular grid at s = 1.01: exactly FE's dt = h / c
         tables = point_tables(X, cells, points, 1.01)
-        out = frk.rk_forces_serial(points, points, (cells, X.copy(), np.zeros_like(X)), tables,
+        out = hex_rk.rk_forces_serial(points, points, (cells, X.copy(), np.zeros_like(X)), tables,
                                    make_state(nc), make_materials(nc), controls(0.0), np.zeros_like(X))
         assert out[3] == pytest.approx(1.0 / c, rel=1e-13)
 
@@ -810,11 +811,11 @@ def test_kernel_matches_numpy_reference_on_distorted_cell(R):
     x = x_mid + 0.5 * dt * v
     hg, bq, bl = 0.1, 1.5, 0.06
     state = make_state(nc, SIGMA0)
-    scratch = frk.make_rk_scratch(int(np.diff(tables[0]).max()))
+    scratch = hex_rk.make_rk_scratch(int(np.diff(tables[0]).max()))
     force = np.zeros_like(X)
-    out = frk.rk_point(p, 0, (cells, x, v), tables, state, make_materials(nc), controls(dt, hg, bq, bl),
+    out = hex_rk.rk_point(p, 0, (cells, x, v), tables, state, make_materials(nc), controls(dt, hg, bq, bl),
                        scratch, force)
-    assert out[4] == frk.FAIL_NONE
+    assert out[4] == hex_rk.FAIL_NONE
     f_ref, s_ref, L_ref, e_ref, vol_ref, ret_ref = reference_rk_point(
         p, 0, cells, x, v, tables, SIGMA0, MAT.wave_modulus(), dt, hg, bq, bl)
     assert ret_ref[2] > 0.0 and ret_ref[1] > 0.0          # bulk viscosity and hourglass are active
@@ -828,7 +829,7 @@ def test_kernel_matches_numpy_reference_on_distorted_cell(R):
         assert a == pytest.approx(b, rel=tol)
     # the hourglass part alone is the reference's too
     f0 = np.zeros_like(X)
-    frk.rk_point(p, 0, (cells, x, v), tables, make_state(nc, SIGMA0), make_materials(nc),
+    hex_rk.rk_point(p, 0, (cells, x, v), tables, make_state(nc, SIGMA0), make_materials(nc),
                  controls(dt, 0.0, bq, bl), scratch, f0)
     f0_ref = reference_rk_point(p, 0, cells, x, v, tables, SIGMA0, MAT.wave_modulus(), dt, 0.0, bq, bl)[0]
     np.testing.assert_allclose(force - f0, f_ref - f0_ref, rtol=0, atol=tol * np.abs(f_ref - f0_ref).max())
