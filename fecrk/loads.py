@@ -12,6 +12,8 @@ from typing import Callable, Union
 import numba
 import numpy as np
 
+from fecrk.contributors import NO_LIMIT, ForceContributor
+
 Amplitude = Union[float, Callable[[float], float]]
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -118,9 +120,44 @@ def add_pressure_forces(quads, sign, x, pressure, force):
             force[n, 2] += fz
 
 
-@numba.njit(cache=True)
-def apply_velocity_bc(nodes, components, value, v):
-    """Set v[node, comp] = value for the constrained dofs."""
-    for k in range(nodes.shape[0]):
-        for c in components:
-            v[nodes[k], c] = value
+class BodyForce(ForceContributor):
+    """Acceleration field ``g`` (m/s^2) on the lumped mass: ``f = m g`` at every node."""
+
+    name = "body-force"
+    side = "external"
+
+    def __init__(self, acceleration):
+        self.acceleration = np.asarray(acceleration, float)
+
+    def forces(self, dt):
+        n = self.nodes
+        n.f_ext += n.mass_local[:, None] * self.acceleration[None, :]      # completed by the scatter
+        return NO_LIMIT
+
+
+class Pressures(ForceContributor):
+    """The model's pressure loads (:class:`PressureLoad`) on facets of owned cells."""
+
+    name = "pressures"
+    side = "external"
+
+    def __init__(self, loads):
+        self.loads = list(loads)
+
+    def forces(self, dt):
+        n = self.nodes
+        for load in self.loads:
+            xref = n.x if load.follower else n.X
+            add_pressure_forces(load.quads, load.outward, xref, evaluate(load.pressure, n.t), n.f_ext)
+        return NO_LIMIT
+
+
+def body_force(model, options) -> list:
+    """The body-force contributor when the model has a non-zero acceleration field."""
+    g = np.asarray(model.body_force, float)
+    return [BodyForce(g)] if np.any(g != 0.0) else []
+
+
+def pressures(model, options) -> list:
+    """The pressure contributor when the model has pressure loads."""
+    return [Pressures(model.pressures)] if model.pressures else []

@@ -34,6 +34,7 @@ class MeshData:
         cells: (num_cells, 8) node indices of the owned cells, FB order.
         num_nodes_owned: nodes 0..num_nodes_owned-1 are owned by this rank.
         global_nodes: global index of every local node.
+        global_cells: global index of every owned cell.
         facet_tags: DOLFINx MeshTags of facets or None.
         tag_names: optional name -> facet tag id.
     """
@@ -45,6 +46,7 @@ class MeshData:
     num_nodes_owned: int
     global_nodes: np.ndarray
     vertex_to_node: np.ndarray
+    global_cells: np.ndarray = None
     facet_tags: object = None
     cell_tags: object = None
     tag_names: dict = field(default_factory=dict)
@@ -60,6 +62,10 @@ class MeshData:
     @property
     def num_cells(self) -> int:
         return self.cells.shape[0]
+
+    def node_vector(self, name: str) -> "NodeVector":
+        """A (num_nodes, 3) array that :meth:`NodeVector.complete` sums across ranks."""
+        return NodeVector(self, name)
 
     def global_counts(self):
         """(cells, nodes) summed over ranks."""
@@ -115,6 +121,25 @@ class MeshData:
         return self.facet_node_quads(compat.boundary_facets(self.msh))
 
 
+class NodeVector:
+    """A (num_nodes, 3) array of nodal values backed by a DOLFINx vector of the P1 space.
+
+    Each rank adds to its owned and ghost entries; :meth:`complete` adds the ghost entries into
+    their owners (reverse scatter) and copies the sums back to the ghosts (forward scatter), so every
+    copy of a node holds the same total. The ghost entries are not zeroed by the scatter.
+    """
+
+    def __init__(self, mesh: MeshData, name: str):
+        self._function = compat.function(mesh.V, name)
+        self._parallel = mesh.comm.size > 1
+        self.array = self._function.x.array.reshape(-1, 3)
+
+    def complete(self) -> None:
+        if self._parallel:
+            compat.scatter_reverse_add(self._function.x)
+            compat.scatter_forward(self._function.x)
+
+
 def mesh_data(msh, facet_tags=None, cell_tags=None, tag_names=None) -> MeshData:
     """Flatten a DOLFINx hexahedral mesh for the kernels.
 
@@ -146,8 +171,11 @@ def mesh_data(msh, facet_tags=None, cell_tags=None, tag_names=None) -> MeshData:
     vertex_to_node = np.full(n_vertices, -1, dtype=np.int64)
     vertex_to_node[cv.ravel()] = dofs[: cv.shape[0]].ravel()
     global_nodes = np.asarray(imap.local_to_global(np.arange(n_nodes, dtype=np.int32)), dtype=np.int64)
+    cell_map = msh.topology.index_map(tdim)
+    global_cells = np.asarray(cell_map.local_to_global(np.arange(n_cells, dtype=np.int32)), dtype=np.int64)
     return MeshData(msh=msh, V=V, X=X, cells=cells, num_nodes_owned=imap.size_local,
-                    global_nodes=global_nodes, vertex_to_node=vertex_to_node, facet_tags=facet_tags,
+                    global_nodes=global_nodes, vertex_to_node=vertex_to_node, global_cells=global_cells,
+                    facet_tags=facet_tags,
                     cell_tags=cell_tags, tag_names=dict(tag_names or {}))
 
 

@@ -36,7 +36,7 @@ class Model:
     pressures: list = field(default_factory=list)
     body_force: tuple = (0.0, 0.0, 0.0)          # acceleration (m/s^2), e.g. gravity
     initial_velocity: object = None              # (3,) m/s, or callable X (n, 3) -> (n, 3)
-    fe_only_nodes: np.ndarray = None             # nodes whose cells must stay FE (essential BCs)
+    contributors: list = field(default_factory=list)   # extra force contributors (fecrk.contributors)
 
     def add_part(self, name: str, material: Material, cells=None) -> Part:
         """Assign ``material`` to ``cells`` (all owned cells by default)."""
@@ -45,6 +45,11 @@ class Model:
         part = Part(name, material, np.asarray(cells, dtype=np.int64))
         self.parts.append(part)
         return part
+
+    def add_contributor(self, contributor):
+        """Add a force contributor (:class:`fecrk.contributors.ForceContributor`) to this model's run."""
+        self.contributors.append(contributor)
+        return contributor
 
     def add_bc(self, bc: VelocityBC) -> VelocityBC:
         self.bcs.append(bc)

@@ -1,18 +1,18 @@
-"""Central-difference explicit solver (Fig. 4 of the paper) with energy accounting and checkpoints.
+"""Central-difference explicit solver (Fig. 4 of the paper): it integrates nodes and asks its contributors.
 
 One step n -> n+1 (lumped mass M, variable dt):
 ``v^{n+1/2} = v^{n-1/2} + dt_avg M^-1 (f_ext^n - f_int^n)``, velocity constraints imposed on
-``v^{n+1/2}`` (their reactions recorded), ``x^{n+1} = x^n + dt v^{n+1/2}``, then every Gauss point
-updates its stress from the mid-step velocity gradient and returns ``f_int^{n+1}``, its energy
-increments and its stable time step. Node forces are completed across ranks by one reverse (add)
-and one forward scatter, so owned and ghost copies update identically.
+``v^{n+1/2}`` (their reactions recorded), ``x^{n+1} = x^n + dt v^{n+1/2}``; then every force
+contributor (:mod:`fecrk.contributors`: element families, loads, contact) adds its forces for
+``x^{n+1}, v^{n+1/2}``, its energy increments and its stable time step; the node forces are completed
+across ranks by one reverse (add) and one forward scatter, so owned and ghost copies update
+identically; one collective per step gives the global stable dt and any failure; then each
+contributor may act after the step (conversion, contact search).
 
-Energies (J) are all taken at integer times: kinetic as ``v^{n-1/2} . M v^{n+1/2} / 2`` (the form that
-central differences conserve exactly together with the strain energy in linear elasticity), internal
-from the stress power (trapezoidal in stress), hourglass and bulk-viscosity dissipation, and the work
-of external loads and of constraint reactions (trapezoidal in force). The energy error is
-``|KE + IE + HG + BV - W| / max(KE, IE + HG + BV, |W|)``, the maximum taken over the run so far
-(so that the start, where every term is near zero, is measured against the energies that follow).
+Energies (J) are all taken at integer times (:mod:`fecrk.energy`): kinetic as ``v^{n-1/2} . M
+v^{n+1/2} / 2`` (the form that central differences conserve exactly together with the strain energy
+in linear elasticity), the contributors' terms, and the work of external loads and of constraint
+reactions (trapezoidal in force).
 """
 from __future__ import annotations
 
@@ -24,12 +24,11 @@ import numba
 import numpy as np
 from mpi4py import MPI
 
-from fecrk import dolfinx_compat as compat
-from fecrk.elements import hex_fe
-from fecrk.elements.hex_rk import FAIL_MESSAGES_RK as FAIL_MESSAGES
-from fecrk.loads import add_pressure_forces, evaluate
+from fecrk import registry
+from fecrk.contributors import Nodes
+from fecrk.energy import EnergyLedger
+from fecrk.loads import evaluate
 from fecrk.model import Model
-from fecrk.state import PointState
 
 METHODS = ("fe", "rk", "coupled")
 
@@ -151,16 +150,6 @@ def update_nodes(x, v, force, mass, dt, dt_avg, dt_prev, bc_mask, bc_value, reac
 
 
 @numba.njit(cache=True)
-def lumped_mass(cells, points, volume, point_part, density, mass):
-    """Add rho V / 8 of every point to its eight nodes (kg)."""
-    for k in range(points.shape[0]):
-        p = points[k]
-        share = density[point_part[p]] * volume[p] / 8.0
-        for node in range(8):
-            mass[cells[p, node]] += share
-
-
-@numba.njit(cache=True)
 def total_force(f_ext, force):
     """force <- f_ext - f_int in place; the input ``force`` holds f_int."""
     for n in range(force.shape[0]):
@@ -178,9 +167,9 @@ def work_increment(f_old, f_new, v, dt):
     return w
 
 
-ENERGY_COLUMNS = [("time", "s"), ("dt", "s"), ("kinetic", "J"), ("internal", "J"), ("hourglass", "J"),
-                  ("bulk_viscosity", "J"), ("external_work", "J"), ("energy_error", "-"), ("rk_points", "-"),
-                  ("points_converted", "-")]
+
+#: Version of the checkpoint layout (arrays named by contributor); older checkpoints are refused
+CHECKPOINT_LAYOUT = 2
 
 
 @dataclass
@@ -194,11 +183,20 @@ class ExplicitSolver:
     """Explicit dynamics of a :class:`fecrk.model.Model`.
 
     Args:
-        model: mesh, parts, constraints and loads.
+        model: mesh, parts, constraints, loads (and any extra contributors).
         options: :class:`SolverOptions` (validated here).
         scene: name written to the outputs.
         probes: extra history columns as (name, unit, callable(solver) -> float); the callable is
             called on every rank and must return the global value (use ``solver.comm``).
+
+    Attributes:
+        nodes: the node arrays (:class:`fecrk.contributors.Nodes`); ``x``, ``v`` and ``mass`` are
+            short for ``nodes.x``, ``nodes.v``, ``nodes.mass``.
+        force: (n, 3) the nodal force ``f_ext - f_int`` of the last step (N), complete on every copy.
+        reaction: (n, 3) constraint reactions of the last node update (N).
+        contributors: the force contributors, in the order they are asked.
+        state: the Gauss-point store of the model's (hexahedral) parts.
+        ledger: the energy terms (:class:`fecrk.energy.EnergyLedger`).
     """
 
     def __init__(self, model: Model, options: SolverOptions, scene: str = "custom", probes=()):
@@ -211,22 +209,13 @@ class ExplicitSolver:
         self.probes = list(probes)
         self.mesh = model.mesh
         self.comm = self.mesh.comm
-        md = self.mesh
-        n_nodes, n_cells = md.num_nodes, md.num_cells
-        self.state = PointState(n_cells, model.parts)
-        self.kinds = np.array([p.material.kind for p in model.parts], dtype=np.int64)
-        width = max(p.material.params.size for p in model.parts)
-        self.params = np.zeros((len(model.parts), width))
-        for k, p in enumerate(model.parts):
-            self.params[k, : p.material.params.size] = p.material.params
-        self.density = np.array([p.material.density for p in model.parts])
-        # DOLFINx vectors carry the forces and masses so that ghost exchange goes through DOLFINx
-        self._force_fn = compat.function(md.V, "force")
-        self._mass_fn = compat.function(md.V, "mass")
-        self.force = self._force_fn.x.array.reshape(-1, 3)
-        self.x = md.X.copy()
-        self.v = np.zeros((n_nodes, 3))
-        self.f_ext = np.zeros((n_nodes, 3))
+        n_nodes = self.mesh.num_nodes
+        self.nodes = Nodes(self.mesh)
+        # f_int accumulates in the scatter buffer, which then holds f_ext - f_int (one scatter a step)
+        self._force = self.mesh.node_vector("force")
+        self.force = self._force.array
+        self.nodes.f_int = self.force
+        self.f_ext = self.nodes.f_ext
         self.f_ext_prev = np.zeros((n_nodes, 3))
         self.reaction = np.zeros((n_nodes, 3))
         self.bc_mask = np.zeros((n_nodes, 3), dtype=np.bool_)
@@ -234,17 +223,49 @@ class ExplicitSolver:
         for bc in model.bcs:
             for c in bc.components:
                 self.bc_mask[bc.nodes, c] = True
-        self.fe_points = np.arange(n_cells, dtype=np.int64)
-        self.rk = None                      # RK / coupled point sets, installed by the method
-        self._rk_events = []                # (time, RK point count) after each conversion
-        self.t = 0.0
+        self.ledger = EnergyLedger()
+        self.contributors = registry.build(model, options) + list(model.contributors)
+        names = [c.name for c in self.contributors]
+        if len(set(names)) != len(names):
+            raise OptionError(f"contributor names must be unique; got {names}")
+        for c in self.contributors:
+            c.setup(self.nodes, self.ledger)
+        self._internal = [c for c in self.contributors if c.side == "internal"]
+        self._external = [c for c in self.contributors if c.side == "external"]
+        self._work = self.ledger.index("external_work")
+        self.state = self.contributor("hex-fe").state
         self.step = 0
         self.dt_prev = 0.0
-        self.energy = dict(internal=0.0, hourglass=0.0, bulk_viscosity=0.0, external_work=0.0, kinetic=0.0)
-        self._parallel_csr = None
-        self._fe_scratch = np.empty(hex_fe.SCRATCH_SIZE)   # SIMD batch scratch of the FE kernel
+        self._dt_owner, self._dt_place = None, -1
         self._set_initial_conditions()
-        self._install_method()
+
+    # ---- the node arrays ------------------------------------------------------------------------
+    @property
+    def x(self):
+        return self.nodes.x
+
+    @property
+    def v(self):
+        return self.nodes.v
+
+    @property
+    def mass(self):
+        return self.nodes.mass
+
+    @property
+    def t(self):
+        return self.nodes.t
+
+    @t.setter
+    def t(self, value):
+        self.nodes.t = value
+
+    def contributor(self, name: str):
+        """The contributor called ``name``, or None."""
+        for c in self.contributors:
+            if c.name == name:
+                return c
+        return None
 
     # ---- set-up -----------------------------------------------------------------------------
     def _set_initial_conditions(self):
@@ -255,112 +276,62 @@ class ExplicitSolver:
         self._apply_bc_values(0.0)
         self.v[self.bc_mask] = self.bc_value[self.bc_mask]
 
-    def _install_method(self):
-        """Choose which points are FE and which are RK / coupled (see fecrk.meshfree.coupling)."""
-        self._rk_count = 0
-        if self.options.method == "fe":
-            return
-        from fecrk.meshfree import coupling
-        self.rk = coupling.install(self)
-        self._rk_count = self.rk.global_count(self)
-
-    def _materials(self):
-        return (self.state.part, self.kinds, self.params, self.density)
-
-    def _controls(self, dt):
-        o = self.options
-        return (dt, o.hourglass, o.bulk_quadratic, o.bulk_linear, o.check_corners)
-
-    def _scatter(self, fn):
-        if self.comm.size > 1:
-            compat.scatter_reverse_add(fn.x)
-            compat.scatter_forward(fn.x)
-
-    def _internal_forces(self, dt):
-        """f_int into self.force for all points; returns the 7-tuple of the kernels (global dt)."""
-        geometry = (self.mesh.cells, self.x, self.v)
-        state = self.state.kernel_tuple()
-        mats = self._materials()
-        ctrl = self._controls(dt)
-        self.force[:] = 0.0
-        if self.options.threads > 1:
-            if self._parallel_csr is None:
-                numba.set_num_threads(self.options.threads)
-                self._parallel_csr = hex_fe.node_point_csr(self.mesh.cells, self.fe_points, self.mesh.num_nodes)
-                self._blocks = np.zeros((self.mesh.num_cells, 8, 3))
-                chunks = 4 * self.options.threads
-                self._chunk_scratch = (np.empty((chunks, hex_fe.SCRATCH_SIZE)), np.empty((chunks, 7)))
-            off, ent = self._parallel_csr
-            scratch, chunk_out = self._chunk_scratch
-            out = hex_fe.fe_forces_parallel(self.fe_points, geometry, state, mats, ctrl, self.force,
-                                            self._blocks, off, ent, scratch.shape[0], scratch, chunk_out)
-        else:
-            o = self.options
-            out = hex_fe.fe_forces_flat(self.fe_points, self.mesh.cells, self.x, self.v, *state, *mats, float(dt),
-                                        float(o.hourglass), float(o.bulk_quadratic), float(o.bulk_linear),
-                                        bool(o.check_corners), self.force, self._fe_scratch)
-        if self.rk is not None and out[6] == hex_fe.FAIL_NONE:
-            out = self.rk.add_forces(self, out, geometry, state, mats, ctrl)
-        return out
-
-    def _external_forces(self, t):
-        self.f_ext[:] = 0.0
-        g = np.asarray(self.model.body_force, float)
-        if np.any(g != 0.0):
-            self.f_ext += self._local_mass[:, None] * g[None, :]
-        for load in self.model.pressures:
-            xref = self.x if load.follower else self.mesh.X
-            add_pressure_forces(load.quads, load.outward, xref, evaluate(load.pressure, t), self.f_ext)
-
     def _apply_bc_values(self, t):
         for bc in self.model.bcs:
             value = evaluate(bc.value, t)
             for c in bc.components:
                 self.bc_value[bc.nodes, c] = value
 
-    # ---- failure ------------------------------------------------------------------------------
-    def _describe_point(self, p):
-        imap = self.mesh.msh.topology.index_map(3)
-        gid = int(imap.local_to_global(np.array([p], dtype=np.int32))[0])
-        centre = self.x[self.mesh.cells[p]].mean(axis=0)
-        return gid, centre
+    # ---- one step's forces ------------------------------------------------------------------------
+    def internal_forces(self, dt: float) -> tuple:
+        """f_int of every internal contributor into ``force`` (zeroed first) for the current x and v.
 
-    def _global_check(self, dt_min, dt_point, fail_point, fail_code, dt_used=None):
+        Energy increments go to ``ledger.step``. Returns (dt_stable, owner, place, fail_owner,
+        fail_code, fail_place) of this rank: the smallest stable step and the contributor and place
+        that set it, and the first failure (contributors after a failed one are not asked).
+        """
+        self.force[:] = 0.0
+        self.nodes.dt = dt
+        dt_min, owner, place = np.inf, None, -1
+        for c in self._internal:
+            r = c.forces(dt)
+            if r[0] < dt_min:
+                dt_min, owner, place = r[0], c, r[1]
+            if r[2] != 0:
+                return dt_min, owner, place, c, r[2], r[3]
+        return dt_min, owner, place, None, 0, -1
+
+    def _external_forces(self):
+        """f_ext of every external contributor at time t (zeroed first)."""
+        self.f_ext[:] = 0.0
+        for c in self._external:
+            c.forces(self.nodes.dt)
+
+    def _global_check(self, local) -> float:
         """One collective per step: the global stable dt and whether any rank failed."""
-        local = np.array([-dt_min, float(fail_code)])
+        dt_min, owner, place, fail_owner, fail_code, fail_place = local
+        self._dt_owner, self._dt_place = owner, place
+        values = np.array([-dt_min, float(fail_code)])
         if self.comm.size > 1:
             glob = np.empty(2)
-            self.comm.Allreduce(local, glob, op=MPI.MAX)
+            self.comm.Allreduce(values, glob, op=MPI.MAX)
         else:
-            glob = local
+            glob = values
         if glob[1] > 0:
             msg = None
             if fail_code:
-                gid, c = self._describe_point(fail_point)
-                msg = (f"cell {gid} at ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) m, t = {self.t:.6g} s: "
-                       f"{FAIL_MESSAGES.get(fail_code, 'failure code %d' % fail_code)}")
+                msg = (f"{fail_owner.describe(fail_place)}, t = {self.t:.6g} s: "
+                       f"{fail_owner.failure_message(fail_code)}")
             msgs = [m for m in self.comm.allgather(msg) if m]
-            self._fail("; ".join(msgs))
+            raise SolverFailure("; ".join(msgs))
         return -glob[0]
 
-    def _fail(self, message):
-        self._failure = message
-        raise SolverFailure(message)
+    def _dt_place_text(self):
+        if self._dt_owner is None or self._dt_place < 0:
+            return "?"
+        return self._dt_owner.describe(self._dt_place)
 
-    # ---- energies and output -------------------------------------------------------------------
-    def _global_energies(self, ke_local):
-        e = self.energy
-        local = np.array([ke_local, e["internal"], e["hourglass"], e["bulk_viscosity"], e["external_work"]])
-        glob = np.empty_like(local)
-        self.comm.Allreduce(local, glob, op=MPI.SUM)
-        ke, ie, hg, bv, w = glob
-        residual = ke + ie + hg + bv - w - self._e0
-        # Normalise by the largest energy term seen so far, so start-up (all terms ~ 0) is not an alarm
-        self._energy_scale = max(getattr(self, "_energy_scale", 0.0), ke, ie + hg + bv, abs(w))
-        scale = self._energy_scale
-        return dict(kinetic=ke, internal=ie, hourglass=hg, bulk_viscosity=bv, external_work=w,
-                    energy_error=abs(residual) / scale if scale > 0.0 else 0.0)
-
+    # ---- the run ----------------------------------------------------------------------------------
     def run(self, restart_from: str = None) -> RunResult:
         """Integrate to ``t_end``; outputs are written as the run goes. Raises SolverFailure."""
         o = self.options
@@ -373,43 +344,44 @@ class ExplicitSolver:
         if out and rank0:
             os.makedirs(out, exist_ok=True)
         comm.Barrier()
-        # Mass (complete on owned and ghost copies) and the initial internal force
-        self.state.volume0[:] = 0.0
-        f0 = self._internal_forces(0.0)
-        self.state.volume0[:] = self.state.volume
-        mass = self._mass_fn.x.array.reshape(-1, 3)
-        mass[:] = 0.0
-        m_local = np.zeros(md.num_nodes)
-        lumped_mass(md.cells, np.arange(md.num_cells, dtype=np.int64), self.state.volume, self.state.part,
-                    self.density, m_local)
-        self._local_mass = m_local
-        mass[:, 0] = m_local
-        self._scatter(self._mass_fn)
-        self.mass = mass[:, 0].copy()
+        ledger = self.ledger
+        # The initial force evaluation (dt = 0: geometry, volumes, stable step), then the mass
+        for c in self.contributors:
+            c.start()
+        ledger.begin_step()
+        first = self.internal_forces(0.0)
+        mass_local = self.nodes.mass_local
+        mass_local[:] = 0.0
+        for c in self.contributors:
+            c.add_mass(mass_local)
+        mass_vector = md.node_vector("mass")
+        mass_vector.array[:, 0] = mass_local
+        mass_vector.complete()
+        self.nodes.mass[:] = mass_vector.array[:, 0]
         if np.any(self.mass[: md.num_nodes_owned] <= 0):
             raise OptionError("some nodes have no mass (nodes not attached to any cell)")
-        self._external_forces(0.0)
-        loaded = bool(self.model.pressures) or bool(np.any(np.asarray(self.model.body_force, float) != 0.0))
+        self._external_forces()
         total_force(self.f_ext, self.force)
-        self._scatter(self._force_fn)
-        dt_stable = self._global_check(*f0[3:7])
+        self._force.complete()
+        dt_stable = self._global_check(first)
         self._dt_stable = dt_stable
-        self._dt_point = f0[4]
         own = slice(0, md.num_nodes_owned)
-        self._e0 = comm.allreduce(0.5 * float(np.sum(self.mass[own, None] * self.v[own] ** 2)))  # initial KE
-        columns = ENERGY_COLUMNS + [(name, unit) for name, unit, _ in self.probes]
+        ledger.initial_kinetic = comm.allreduce(0.5 * float(np.sum(self.mass[own, None] * self.v[own] ** 2)))
+        columns = [("time", "s"), ("dt", "s")] + ledger.columns()
+        self._columns = [col for c in self.contributors for col in c.history_columns()]
+        columns += [(name, unit) for name, unit, _ in self._columns]
+        columns += [(name, unit) for name, unit, _ in self.probes]
         resume_time = None
         if restart_from:
-            resume_time = self._restore(restart_from)
-            dt_stable = self._dt_stable_restart
+            resume_time, dt_stable = self._restore(restart_from)
         history = io.History(os.path.join(out, "history.csv"), columns, comm, resume_time=resume_time) if out else None
         fields = None
         field_dt = o.t_end / 10 if o.field_interval is None else o.field_interval
-        self._particles = None
         if out:
-            fields = io.FieldOutput(md, os.path.join(out, "fields.xdmf"), self._cell_field_sizes())
-            if self.rk is not None:
-                self._particles = io.ParticleOutput(os.path.join(out, "particles.pvd"), comm)
+            fields = io.FieldOutput(md, os.path.join(out, "fields.xdmf"),
+                                    {name: a.shape[1] for name, a in self._cell_fields().items()})
+            for c in self.contributors:
+                c.open_output(out)
         progress = io.Progress(comm, every_s=o.progress_interval) if o.progress_interval else None
         hist_dt = o.history_interval if o.history_interval is not None else o.t_end / 400
         next_hist = self.t
@@ -420,49 +392,49 @@ class ExplicitSolver:
         steps0 = self.step
         status = "completed"
         last = None
+        loaded = bool(self._external)
+        work = self._work
         try:
             while self.t < o.t_end * (1 - 1e-12) and self.step < o.max_steps:
                 dt = o.dt_safety * dt_stable
                 if o.dt_fixed is not None:
                     if o.dt_fixed > dt_stable:
-                        self._fail(f"t = {self.t:.6g} s: dt_fixed = {o.dt_fixed:.4g} s exceeds the stable time step "
-                                   f"{dt_stable:.4g} s (cell {self._dt_cell_text()}); lower dt_fixed")
+                        raise SolverFailure(f"t = {self.t:.6g} s: dt_fixed = {o.dt_fixed:.4g} s exceeds the stable "
+                                            f"time step {dt_stable:.4g} s ({self._dt_place_text()}); lower dt_fixed")
                     dt = o.dt_fixed
                 # No truncation of the last step: a constant dt keeps the energy balance exact (the run
                 # ends at the first step at or past t_end, as LS-DYNA does)
                 if dt_first is None:
                     dt_first = dt
                 elif dt < o.dt_floor_ratio * dt_first:
-                    self._fail(f"t = {self.t:.6g} s: time step collapsed to {dt:.3g} s (below {o.dt_floor_ratio:g} x "
-                               f"the first step {dt_first:.3g} s) at cell {self._dt_cell_text()}")
+                    raise SolverFailure(f"t = {self.t:.6g} s: time step collapsed to {dt:.3g} s (below "
+                                        f"{o.dt_floor_ratio:g} x the first step {dt_first:.3g} s) at "
+                                        f"{self._dt_place_text()}")
                 ke_n, dw_bc = self._advance_nodes(dt, self.x, self.v, self.reaction)
-                self.energy["external_work"] += dw_bc
+                ledger.totals[work] += dw_bc
                 # Energies are complete at time t^n here
                 if self.t >= next_hist - 1e-15:
                     # The energy check runs whether or not a history file is written
                     last = self._write_history(history, ke_n, dt) if history is not None \
-                        else self._global_energies(ke_n)
+                        else ledger.global_values(ke_n, comm)
                     next_hist = self.t + hist_dt
                     self._check_energy(last)
                 self.t += dt
                 self.step += 1
                 self.dt_prev = dt
-                res = self._internal_forces(dt)
-                self.energy["internal"] += res[0]
-                self.energy["hourglass"] += res[1]
-                self.energy["bulk_viscosity"] += res[2]
-                self._dt_point = res[4]
+                ledger.begin_step()
+                res = self.internal_forces(dt)
                 if loaded:          # else f_ext stays zero: skip three passes over the nodes
                     self.f_ext_prev[:] = self.f_ext
-                    self._external_forces(self.t)
-                    self.energy["external_work"] += work_increment(self.f_ext_prev, self.f_ext, self.v, dt)
+                    self._external_forces()
+                    ledger.step[work] += work_increment(self.f_ext_prev, self.f_ext, self.v, dt)
+                ledger.commit()
                 total_force(self.f_ext, self.force)
-                self._scatter(self._force_fn)
-                dt_stable = self._global_check(*res[3:7])
+                self._force.complete()
+                dt_stable = self._global_check(res)
                 self._dt_stable = dt_stable
-                if self.rk is not None and self.rk.after_step(self):
-                    self._rk_count = self.rk.global_count(self)
-                    self._rk_events.append((self.t, self._rk_count))
+                for c in self.contributors:
+                    c.after_step()
                 if fields is not None and self.t >= next_field - 1e-15:
                     self._write_fields(fields)
                     next_field = self.t + (field_dt if field_dt > 0 else np.inf)
@@ -482,17 +454,17 @@ class ExplicitSolver:
         ke_local, dw_bc = 0.0, 0.0
         if self.dt_prev > 0.0:
             ke_local, dw_bc = self._advance_nodes(self.dt_prev, self.x.copy(), self.v.copy(), self.reaction.copy())
-        self.energy["external_work"] += dw_bc
-        final = self._global_energies(ke_local)
-        self.energy["external_work"] -= dw_bc
+        ledger.totals[work] += dw_bc
+        final = ledger.global_values(ke_local, comm)
         if history is not None:
             self._write_history(history, ke_local, self.dt_prev, energies=final)
             history.close()
+        ledger.totals[work] -= dw_bc
         if fields is not None:
             self._write_fields(fields)
             fields.close()
-            if self._particles is not None:
-                self._particles.close()
+            for c in self.contributors:
+                c.close_output()
         if out and status == "completed":
             self._checkpoint()
         n_cells, n_nodes = md.global_counts()
@@ -501,9 +473,9 @@ class ExplicitSolver:
                        nodes=n_nodes, ranks=comm.size, threads=o.threads, steps=self.step, wall_s=wall,
                        ns_per_element_cycle=(wall * 1e9 * comm.size / max(steps * n_cells, 1)),
                        energy_error=final["energy_error"], t_end=self.t, energies=final,
-                       rk_points=0,
                        options={k: v for k, v in asdict(o).items()})
-        summary.update(self._extra_summary())
+        for c in self.contributors:
+            summary.update(c.summary())
         if out:
             io.write_summary(os.path.join(out, "summary.json"), summary, comm)
         if status == "failed":
@@ -520,100 +492,73 @@ class ExplicitSolver:
         return update_nodes(x, v, self.force, self.mass, dt, dt_avg, self.dt_prev, self.bc_mask, self.bc_value,
                             reaction, self.mesh.num_nodes_owned)
 
-    def _dt_cell_text(self):
-        p = getattr(self, "_dt_point", -1)
-        if p is None or p < 0:
-            return "?"
-        gid, c = self._describe_point(p)
-        return f"{gid} at ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) m"
-
     def _check_energy(self, row):
         o = self.options
         if self.step > 20 and row["energy_error"] > o.energy_error_limit:
-            self._fail(f"t = {self.t:.6g} s: energy error {row['energy_error']:.3g} exceeds energy_error_limit = "
-                       f"{o.energy_error_limit:g} (unstable time integration? dt_safety = {o.dt_safety:g})")
+            raise SolverFailure(f"t = {self.t:.6g} s: energy error {row['energy_error']:.3g} exceeds "
+                                f"energy_error_limit = {o.energy_error_limit:g} (unstable time integration? "
+                                f"dt_safety = {o.dt_safety:g})")
         if not np.isfinite(row["kinetic"]):
-            self._fail(f"t = {self.t:.6g} s: non-finite kinetic energy (the solution diverged)")
+            raise SolverFailure(f"t = {self.t:.6g} s: non-finite kinetic energy (the solution diverged)")
 
+    # ---- outputs ----------------------------------------------------------------------------------
     def _write_history(self, history, ke_local, dt, energies=None):
-        e = energies or self._global_energies(ke_local)
-        row = [self.t, dt, e["kinetic"], e["internal"], e["hourglass"], e["bulk_viscosity"],
-               e["external_work"], e["energy_error"], self._rk_count,
-               self.rk.conversions if self.rk is not None else 0]
+        e = energies or self.ledger.global_values(ke_local, self.comm)
+        row = [self.t, dt] + [e[name] for name in self.ledger.names] + [e["energy_error"]]
+        row += [float(fn()) for _, _, fn in self._columns]
         row += [float(fn(self)) for _, _, fn in self.probes]
         history.write(row)
         return e
 
-    def _cell_field_sizes(self):
-        sizes = {"stress": 6, "coupling": 1, "triggered": 1}
-        for name in self._history_names():
-            sizes[name] = 1
-        return sizes
-
-    def _history_names(self):
-        names = []
-        for p in self.model.parts:
-            for n in p.material.history_names:
-                if n not in names:
-                    names.append(n)
-        return names
+    def _cell_fields(self) -> dict:
+        fields = {}
+        for c in self.contributors:
+            fields.update(c.cell_fields())
+        return fields
 
     def _write_fields(self, fields):
         if getattr(self, "_last_field_time", None) == self.t:
             return                      # XDMF refuses two writes at one time
         self._last_field_time = self.t
-        cell_values = {"stress": self.state.stress, "coupling": self.state.coupling[:, None],
-                       "triggered": self.state.triggered[:, None]}
-        for name in self._history_names():
-            cell_values[name] = self.state.history_column(name)[:, None]
-        fields.write(self.t, {"displacement": self.x - self.mesh.X, "velocity": self.v}, cell_values)
-        if self.rk is not None and self._particles is not None:
-            md = self.mesh
-            own = slice(0, md.num_nodes_owned)
-            cls = self.rk.node_classes(self)[own]
-            keep = cls > 0
-            if self.comm.allreduce(int(keep.sum())) > 0:
-                self._particles.write(self.t, self.x[own][keep], md.global_nodes[own][keep],
-                                      {"velocity": self.v[own][keep], "displacement": (self.x - md.X)[own][keep],
-                                       "node_class": cls[keep].astype(np.float64)})
-
-    def _extra_summary(self):
-        if self.rk is None:
-            return {}
-        out = self.rk.summary(self)
-        out["conversion_events"] = self._rk_events
-        return out
+        fields.write(self.t, {"displacement": self.x - self.mesh.X, "velocity": self.v}, self._cell_fields())
+        for c in self.contributors:
+            c.write_output(self.t)
 
     # ---- checkpoints ----------------------------------------------------------------------------
-    def _checkpoint_arrays(self):
-        arrays = dict(x=self.x, v=self.v, reaction=self.reaction, f_ext=self.f_ext, force=self.force)
-        arrays.update({"state_" + k: v for k, v in self.state.arrays().items()})
-        return arrays
-
     def _checkpoint(self):
         from fecrk import io
         if not self.options.output_dir:
             return
-        meta = dict(dt_prev=self.dt_prev, energy=self.energy, e0=self._e0, scene=self.scene,
-                    dt_stable=self._dt_stable)
+        arrays = dict(x=self.x, v=self.v, reaction=self.reaction, f_ext=self.f_ext, force=self.force)
+        contributors = {}
+        for c in self.contributors:
+            c_arrays, c_meta = c.checkpoint()
+            arrays.update({f"{c.name}.{k}": a for k, a in c_arrays.items()})
+            contributors[c.name] = c_meta
+        meta = dict(layout=CHECKPOINT_LAYOUT, dt_prev=self.dt_prev, dt_stable=self._dt_stable,
+                    scene=self.scene, ledger=self.ledger.state(), contributors=contributors)
         io.save_checkpoint(os.path.join(self.options.output_dir, "checkpoint"), self.comm, self.step, self.t,
-                           self._checkpoint_arrays(), meta)
+                           arrays, meta)
 
     def _restore(self, directory):
+        """Continue from a checkpoint; returns (its time, the stable step it recorded)."""
         from fecrk import io
         step, t, arrays, meta = io.load_checkpoint(directory, self.comm)
+        if meta.get("layout") != CHECKPOINT_LAYOUT:
+            raise io.CheckpointError(f"checkpoint {directory} was written by an older fecrk (layout "
+                                     f"{meta.get('layout', 1)}; this fecrk reads layout {CHECKPOINT_LAYOUT}): "
+                                     "rerun from the start")
         self.x[:] = arrays["x"]
         self.v[:] = arrays["v"]
         self.reaction[:] = arrays["reaction"]
         self.f_ext[:] = arrays["f_ext"]
         self.force[:] = arrays["force"]
-        self._dt_stable_restart = float(meta["dt_stable"])
-        self.state.restore({k[6:]: v for k, v in arrays.items() if k.startswith("state_")})
         self.step, self.t = int(step), float(t)
         self.dt_prev = float(meta["dt_prev"])
-        self.energy.update(meta["energy"])
-        self._e0 = float(meta["e0"])
-        if self.rk is not None:
-            self.rk.after_restore(self)
-        return self.t
-
+        self.ledger.restore(meta["ledger"])
+        for c in self.contributors:
+            prefix = c.name + "."
+            c.restore({k[len(prefix):]: a for k, a in arrays.items() if k.startswith(prefix)},
+                      meta["contributors"].get(c.name, {}))
+        self._dt_stable = float(meta["dt_stable"])
+        return self.t, self._dt_stable

@@ -1,6 +1,10 @@
-"""Quadrature-space state store: every array is indexed by Gauss point (= owned cell) and never moves.
+"""Quadrature-space state store of the hexahedral parts: every array is indexed by Gauss point (= owned
+cell) and never moves.
 
-FE -> RK conversion changes only which kernel integrates a point; its stress and history stay here.
+FE -> RK conversion changes only which family integrates a point (:attr:`PointState.fe_points` and
+the RK family's list); its stress and history stay here. The store is shared by the hexahedral FE
+and RK/coupled families (:mod:`fecrk.elements.hex_fe`, :mod:`fecrk.meshfree.coupling`); another
+element family (trusses) keeps a store of its own.
 """
 from __future__ import annotations
 
@@ -19,6 +23,10 @@ class PointState:
         part: (n,) part index of each point.
         coupling: (n,) blending value R in [0, 1] (0 = FE, 1 = RK); never decreases.
         dissipation_memory: (n, 13) last hourglass generalised forces and bulk-viscosity pressure.
+        triggered: (n,) 1 where the conversion trigger fired.
+        fe_points: sorted indices of the points the FE family integrates (the others are RK/coupled);
+            replaced (never edited in place) when points convert.
+        kinds, params, density: per part: material kind, parameter row (padded), reference density.
     """
 
     def __init__(self, num_points: int, parts):
@@ -41,10 +49,21 @@ class PointState:
             h0 = p.material.initial_history()
             self.history[np.ix_(p.cells, np.arange(h0.size))] = h0
             self.wave_modulus[p.cells] = p.material.wave_modulus()
+        self.kinds = np.array([p.material.kind for p in self.parts], dtype=np.int64)
+        width = max([p.material.params.size for p in self.parts] + [1])
+        self.params = np.zeros((max(len(self.parts), 1), width))
+        for k, p in enumerate(self.parts):
+            self.params[k, : p.material.params.size] = p.material.params
+        self.density = np.array([p.material.density for p in self.parts])
+        self.fe_points = np.arange(num_points, dtype=np.int64)
         if np.any(self.part < 0):
             missing = np.flatnonzero(self.part < 0)
             raise ValueError(f"{missing.size} cells belong to no part (first: cell {missing[0]}); "
                              "every cell needs a material")
+
+    def materials(self):
+        """(point_part, kinds, params, density) as the kernels take them."""
+        return (self.part, self.kinds, self.params, self.density)
 
     def kernel_tuple(self):
         """(stress, history, wave_modulus, volume, volume0, dissipation_memory) as the kernels take them."""
@@ -57,6 +76,22 @@ class PointState:
             if name in p.material.history_names:
                 out[p.cells] = self.history[p.cells, p.material.history_index(name)]
         return out
+
+    def history_names(self) -> list:
+        """Names of the material history variables of all parts, in first-seen order."""
+        names = []
+        for p in self.parts:
+            for n in p.material.history_names:
+                if n not in names:
+                    names.append(n)
+        return names
+
+    def cell_fields(self) -> dict:
+        """Output fields per cell: stress (6), R, the trigger flag and every history variable."""
+        fields = {"stress": self.stress, "coupling": self.coupling[:, None], "triggered": self.triggered[:, None]}
+        for name in self.history_names():
+            fields[name] = self.history_column(name)[:, None]
+        return fields
 
     def arrays(self) -> dict:
         """Everything needed to restart, by name."""

@@ -66,21 +66,20 @@ def kernel_costs(solver, reps: int = 200) -> dict:
     """
     from fecrk.elements import hex_fe
     from fecrk.elements.hex_rk import RK_WORK_SIZE, rk_forces_flat
-    rk = solver.rk
+    rk = solver.contributor("hex-rk")
     points = rk.points
     if points.size == 0:
         return {}
     pristine = [a.copy() for a in solver.state.kernel_tuple()]
     work = [a.copy() for a in pristine]
     cells, x, v, force = solver.mesh.cells, solver.x, solver.v, np.zeros_like(solver.force)
-    mats = solver._materials()
+    mats = solver.state.materials()
     o = solver.options
     dt, hg, bq, bl = float(solver.dt_prev), float(o.hourglass), float(o.bulk_quadratic), float(o.bulk_linear)
     offsets, nodes, _, dpsi_dX, volume0 = rk.tables
     grad_v, deps = np.zeros((3, 3)), np.zeros(6)
     rk_work = np.empty(RK_WORK_SIZE)
-    # the SIMD FE kernel takes a caller-owned scratch buffer (fecrk.elements.hex_fe.SCRATCH_SIZE); the scalar one none
-    fe_scratch = (np.empty(hex_fe.SCRATCH_SIZE),) if hasattr(forces, "SCRATCH_SIZE") else ()
+    fe_scratch = np.empty(hex_fe.SCRATCH_SIZE)
 
     def restore():
         for w, p in zip(work, pristine):
@@ -89,7 +88,7 @@ def kernel_costs(solver, reps: int = 200) -> dict:
     def fe_pass():
         restore()
         hex_fe.fe_forces_flat(points, cells, x, v, *work, *mats, dt, hg, bq, bl, bool(o.check_corners), force,
-                              *fe_scratch)
+                              fe_scratch)
 
     def rk_pass():
         restore()

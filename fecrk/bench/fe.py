@@ -153,16 +153,18 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
     s.run()
     geometry = (md.cells, s.x, s.v)
     st = s.state.kernel_tuple()
-    mats = s._materials()
+    mats = s.state.materials()
     dt = s.dt_prev
-    for label, ctrl in (("internal_forces", s._controls(dt)),
-                        ("internal_forces_no_strain", (0.0,) + s._controls(dt)[1:]),
-                        ("internal_forces_no_strain_no_hourglass", (0.0, 0.0) + s._controls(dt)[2:])):
+    o = s.options
+    controls = (dt, o.hourglass, o.bulk_quadratic, o.bulk_linear, o.check_corners)
+    for label, ctrl in (("internal_forces", controls),
+                        ("internal_forces_no_strain", (0.0,) + controls[1:]),
+                        ("internal_forces_no_strain_no_hourglass", (0.0, 0.0) + controls[2:])):
         stress0 = st[0].copy()
 
         def call():
             s.force[:] = 0.0
-            hex_fe.fe_forces_serial(s.fe_points, geometry, st, mats, ctrl, s.force)
+            hex_fe.fe_forces_serial(s.state.fe_points, geometry, st, mats, ctrl, s.force)
         out[label + "_ns_per_element"] = _best(call, repeat) / n_cells * 1e9
         st[0][:] = stress0
     x0, v0 = s.x.copy(), s.v.copy()

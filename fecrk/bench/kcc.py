@@ -4,7 +4,7 @@
 ends), pushes it fast (2 m/s) into the plastic range so that the Gauss points are a mix of elastic,
 hardening and softening states, slows the velocity field to a tenth (so the timed cycles barely move
 the state), then times the solver's internal-force routine
-(``ExplicitSolver._internal_forces(dt)``: kinematics, stress rotation, material update, bulk
+(``ExplicitSolver.internal_forces(dt)``: kinematics, stress rotation, material update, bulk
 viscosity, hourglass control, scatter and the stable time step of every point; the node update is
 O(nodes) and left out) over ``steps`` calls. The elastic reference times the same routine on the same
 mesh, geometry and velocities with :class:`LinearElastic` (E and nu of the K&C material). After a
@@ -83,7 +83,7 @@ def _time_forces(solver, dt, steps):
     n = solver.mesh.num_cells
     t0 = time.perf_counter()
     for _ in range(steps):
-        solver._internal_forces(dt)
+        solver.internal_forces(dt)
     elapsed = time.perf_counter() - t0
     solver.state.restore(saved)
     return elapsed * 1e9 / (steps * n)
@@ -137,7 +137,7 @@ def bench_kcc(cells: int = 20, steps: int = 50, preload_strain: float = 0.0035, 
     esolver = ExplicitSolver(emodel, options, scene="bench-elastic")
     esolver.x[:] = solver.x
     esolver.v[:] = solver.v
-    esolver._internal_forces(0.0)                   # volumes of the current geometry
+    esolver.internal_forces(0.0)                   # volumes of the current geometry
     esolver.state.volume0[:] = solver.state.volume0
     # warm-up calls (compilation is cached on disk), then rounds alternating KCC and elastic
     _time_forces(solver, dt, 1)
@@ -159,7 +159,7 @@ def bench_kcc(cells: int = 20, steps: int = 50, preload_strain: float = 0.0035, 
         "elastic_runs": fe_el_runs,
         "cells": int(model.mesh.num_cells),
         "steps": int(steps),
-        "timed": ("ExplicitSolver._internal_forces(dt) per step (serial, 1 rank); KCC and elastic alternating, "
+        "timed": ("ExplicitSolver.internal_forces(dt) per step (serial, 1 rank); KCC and elastic alternating, "
                   "best of the rounds each"),
         "population": population,
         "preload": {"strain": preload_strain, "steps": solver.step, "wall_s": preload_wall,

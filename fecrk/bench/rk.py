@@ -52,12 +52,13 @@ def bench_rk(cells: int = 40, support: float = 1.01, steps: int = 10, repeat: in
     out = {"cells": cells ** 3, "support": support, "fe_ns_per_element_cycle": fe_ns}
     for s in supports:
         setup, solver = last[s]
-        tables = solver.rk.tables
+        rk = solver.contributor("hex-rk")
+        tables = rk.tables
         nbytes = sum(a.nbytes for a in tables)
         key = "" if s == support else f"_s{s:g}"
         out["rk_ns_per_point_cycle" + key] = best[s]
         out["ratio" + key] = best[s] / fe_ns
         out["setup_s" + key] = setup
-        out["bytes_per_point" + key] = nbytes / solver.rk.points.size
-        out["neighbours_per_point" + key] = float(tables[0][-1]) / solver.rk.points.size
+        out["bytes_per_point" + key] = nbytes / rk.points.size
+        out["neighbours_per_point" + key] = float(tables[0][-1]) / rk.points.size
     return out

@@ -21,8 +21,10 @@ import numpy as np
 
 from fecrk.elements.hex_ops import (_dot_t, _face_area2, cbrt_s, cross_t, distortion_row_t, inverse_butterfly_t,
                       min_corner_jacobian_t, velocity_gradient_i, volume_derivatives_i, walsh_forward_t)
+from fecrk.contributors import ForceContributor
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.dispatch import material_update
+from fecrk.state import PointState
 
 FAIL_NONE = 0
 FAIL_VOLUME = 1      # non-positive 1-point volume
@@ -829,3 +831,109 @@ def fe_forces_flat(points, cells, x, v, stress, history, wave_modulus, volume, v
     return _fe_range(points, 0, points.shape[0], cells, x, v, stress, history, wave_modulus, volume, volume0,
                      memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic, bulk_linear,
                      check_corners, force, True, scratch)
+
+
+@numba.njit(cache=True)
+def lumped_mass(cells, volume, point_part, density, mass):
+    """Add rho V / 8 of every point to its eight nodes (kg)."""
+    for p in range(cells.shape[0]):
+        share = density[point_part[p]] * volume[p] / 8.0
+        for node in range(8):
+            mass[cells[p, node]] += share
+
+
+class HexFE(ForceContributor):
+    """The FE family: one-point hexahedra of the model's parts, through the SIMD batch kernel.
+
+    It owns the parts' Gauss-point store (:class:`fecrk.state.PointState`, shared with the RK/coupled
+    family, which takes points out of :attr:`PointState.fe_points` when they convert) and lumps the
+    mass of every hexahedron, FE or RK: a point that converts keeps its nodes' mass.
+    """
+
+    name = "hex-fe"
+    side = "internal"
+    energy_terms = (("internal", "stored"), ("hourglass", "dissipated"), ("bulk_viscosity", "dissipated"))
+
+    def __init__(self, model, options):
+        self.mesh = model.mesh
+        self.state = PointState(self.mesh.num_cells, model.parts)
+        self.hourglass = float(options.hourglass)
+        self.bulk_quadratic = float(options.bulk_quadratic)
+        self.bulk_linear = float(options.bulk_linear)
+        self.check_corners = bool(options.check_corners)
+        self.threads = int(options.threads)
+        self._scratch = np.empty(SCRATCH_SIZE)
+        self._csr_points = None           # the points the threaded gather was built for
+
+    def setup(self, nodes, ledger):
+        super().setup(nodes, ledger)
+        self._k_int, self._k_hg, self._k_bv = (self.energy_index[n] for n in ("internal", "hourglass",
+                                                                              "bulk_viscosity"))
+
+    def start(self):
+        # volume0 = 0 marks "reference density" for the dt = 0 evaluation that measures the volumes
+        self.state.volume0[:] = 0.0
+
+    def add_mass(self, mass_local):
+        s = self.state
+        s.volume0[:] = s.volume
+        lumped_mass(self.mesh.cells, s.volume, s.part, s.density, mass_local)
+
+    def forces(self, dt):
+        s = self.state
+        nodes = self.nodes
+        points = s.fe_points
+        if self.threads > 1:
+            out = self._forces_threaded(points, dt)
+        else:
+            out = fe_forces_flat(points, self.mesh.cells, nodes.x, nodes.v, s.stress, s.history, s.wave_modulus,
+                                 s.volume, s.volume0, s.dissipation_memory, s.part, s.kinds, s.params, s.density,
+                                 float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear,
+                                 self.check_corners, nodes.f_int, self._scratch)
+        step = self.ledger.step
+        step[self._k_int] += out[0]
+        step[self._k_hg] += out[1]
+        step[self._k_bv] += out[2]
+        return out[3], out[4], out[6], out[5]
+
+    def _forces_threaded(self, points, dt):
+        if self._csr_points is not points:
+            numba.set_num_threads(self.threads)
+            self._csr = node_point_csr(self.mesh.cells, points, self.mesh.num_nodes)
+            self._blocks = np.zeros((self.mesh.num_cells, 8, 3))
+            chunks = 4 * self.threads
+            self._chunk_scratch = (np.empty((chunks, SCRATCH_SIZE)), np.empty((chunks, 7)))
+            self._csr_points = points
+        offsets, entries = self._csr
+        scratch, chunk_out = self._chunk_scratch
+        s, nodes = self.state, self.nodes
+        controls = (float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear, self.check_corners)
+        return fe_forces_parallel(points, (self.mesh.cells, nodes.x, nodes.v), s.kernel_tuple(), s.materials(),
+                                  controls, nodes.f_int, self._blocks, offsets, entries, scratch.shape[0], scratch,
+                                  chunk_out)
+
+    def describe(self, place):
+        c = self.nodes.x[self.mesh.cells[place]].mean(axis=0)
+        return f"cell {int(self.mesh.global_cells[place])} at ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) m"
+
+    def failure_message(self, code):
+        return FAIL_MESSAGES.get(code, f"failure code {code}")
+
+    def history_columns(self):
+        comm, s = self.mesh.comm, self.state
+        return [("rk_points", "-", lambda: comm.allreduce(int(np.count_nonzero(s.coupling > 0.0)))),
+                ("points_converted", "-", lambda: comm.allreduce(int(np.count_nonzero(s.triggered > 0.0))))]
+
+    def cell_fields(self):
+        return self.state.cell_fields()
+
+    def checkpoint(self):
+        return dict(self.state.arrays()), {}
+
+    def restore(self, arrays, meta):
+        self.state.restore(arrays)
+
+    def summary(self):
+        comm, s = self.mesh.comm, self.state
+        return {"rk_points": comm.allreduce(int(np.count_nonzero(s.coupling > 0.0))),
+                "points_converted": comm.allreduce(int(np.count_nonzero(s.triggered > 0.0)))}

@@ -23,12 +23,14 @@ forces). ``"vci"`` corrects the RK gradients variationally consistently (:mod:`f
 """
 from __future__ import annotations
 
+import os
+
 import numba
 import numpy as np
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
-from fecrk.elements import hex_fe
+from fecrk.contributors import NO_LIMIT, ForceContributor
 from fecrk.elements.hex_rk import RK_WORK_SIZE, FAIL_MESSAGES_RK, build_point_tables, cell_centroids, rk_forces_flat
 from fecrk.meshfree.rk import build_rk_tables, nodal_spacing
 
@@ -119,29 +121,49 @@ def global_nodal_spacing(mesh) -> np.ndarray:
     return hmax[mesh.global_nodes]
 
 
-class RKPointSet:
-    """The RK / coupled Gauss points of a run and their shape-function rows."""
+class HexRK(ForceContributor):
+    """The RK / coupled family: Gauss points of the hexahedral parts integrated with RK (R = 1) or
+    blended (0 < R < 1) shape functions, their CSR rows, and the conversion of FE points.
 
-    def __init__(self, solver):
-        md = solver.mesh
-        o = solver.options
+    It shares the parts' store with the FE family (:class:`fecrk.elements.hex_fe.HexFE`): a
+    conversion sets R and the trigger flag in the store and replaces ``store.fe_points``, so the
+    FE family stops integrating the converted points. Objects in :attr:`listeners` are called as
+    ``listener(family, new_cells, R_before)`` after every conversion, with the local cells whose R
+    left 0 and a copy of R before the conversion.
+    """
+
+    name = "hex-rk"
+    side = "internal"
+    energy_terms = (("internal", "stored"), ("hourglass", "dissipated"), ("bulk_viscosity", "dissipated"))
+
+    def __init__(self, model, options, store):
+        md = model.mesh
+        o = options
+        self.mesh = md
+        self.model = model
+        self.store = store
         self.method = o.method
         self.support = o.rk_support
         self.integration = o.rk_integration
+        self.hourglass = float(o.hourglass)
+        self.bulk_quadratic = float(o.bulk_quadratic)
+        self.bulk_linear = float(o.bulk_linear)
         if self.integration == "vci" and md.comm.size > 1:
             raise CouplingError("rk_integration = 'vci' is serial only for now (its correction is a global solve); "
                                 "allowed under MPI: 'gauss'")
         self.node_h = global_nodal_spacing(md)
         self.centroids = cell_centroids(md.cells, md.X)
         constrained = np.zeros(md.num_nodes, dtype=bool)
-        constrained[solver.model.constrained_nodes()] = True
+        constrained[model.constrained_nodes()] = True
         self.fe_only = constrained[md.cells].any(axis=1)          # cells touching essential BCs
-        self.R = solver.state.coupling
+        self.R = store.coupling
         self.points = np.zeros(0, dtype=np.int64)
-        self.conversions = 0
-        self._grad_v = np.zeros((3, 3))
-        self._deps = np.zeros(6)
+        self.conversion_events = []        # (time, global RK point count) after each conversion
+        self.listeners = []
+        self._particles = None
         self._rk_work = np.empty(RK_WORK_SIZE)          # batch scratch of the RK loop
+        self._grad_v = np.zeros((3, 3))                 # the last point's velocity gradient and strain
+        self._deps = np.zeros(6)                        # increment (the kernel leaves them for tests)
         self.trigger_name = o.trigger_variable
         self.trigger_threshold = o.trigger_threshold
         length = self.support * float(np.max(self.node_h)) if md.num_nodes else 0.0
@@ -150,47 +172,51 @@ class RKPointSet:
         self.d2 = max(o.blend_outer * length, self.d1 * (1 + 1e-12))
         if self.method == "rk":
             self.R[~self.fe_only] = 1.0
-            self._rebuild(solver)
+            self._rebuild()
         elif self.method == "coupled":
             try:
-                columns = self._trigger_columns(solver)
+                columns = self._trigger_columns()
             except KeyError as exc:
                 raise CouplingError(f"trigger_variable = {self.trigger_name!r}: {exc.args[0]}") from None
             self._trigger_kind = {"pressure": TRIGGER_PRESSURE, "von_mises": TRIGGER_VON_MISES}.get(
                 self.trigger_name, TRIGGER_HISTORY)
-            self._part_column = np.full(max(len(solver.model.parts), 1), -1, dtype=np.int64)
+            self._part_column = np.full(max(len(model.parts), 1), -1, dtype=np.int64)
             for index, column in columns:
                 self._part_column[index] = column
 
+    def setup(self, nodes, ledger):
+        super().setup(nodes, ledger)
+        self._k_int, self._k_hg, self._k_bv = (self.energy_index[n] for n in ("internal", "hourglass",
+                                                                              "bulk_viscosity"))
+
     # ---- tables ---------------------------------------------------------------------------------
-    def _rebuild(self, solver):
-        md = solver.mesh
+    def _rebuild(self):
+        md = self.mesh
         self.points = np.flatnonzero(self.R > 0.0).astype(np.int64)
         fe = np.ones(md.num_cells, dtype=bool)
         fe[self.points] = False
-        solver.fe_points = np.flatnonzero(fe).astype(np.int64)
-        solver._parallel_csr = None
+        self.store.fe_points = np.flatnonzero(fe).astype(np.int64)
         rk_rows = self._rk_rows(md, self.points)         # collective under MPI, even with no points here
         if self.points.size:
             self.tables = build_point_tables(md.cells, md.X, self.points, self.R[self.points], rk_rows)
             if self.integration == "vci":
-                self._apply_vci(solver)
+                self._apply_vci()
         else:
             self.tables = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0),
                            np.zeros((0, 3)), np.zeros(0))
         self.rows = np.arange(self.points.size, dtype=np.int64)
         self.rk_neighbours = int(self.tables[0][-1])
 
-    def _apply_vci(self, solver):
+    def _apply_vci(self):
         """Variationally consistent gradients (fecrk.meshfree.vci): a uniform stress leaves no interior force."""
         from fecrk.meshfree import vci
-        md = solver.mesh
+        md = self.mesh
         if not hasattr(self, "_vci_facets"):
             quads = md.boundary_facet_quads()
             self._vci_facets = (quads, vci.facet_owners(quads, md.cells))
         quads, owners = self._vci_facets
         b = vci.boundary_shape_integrals(md.X, self.node_h, self.support, md.cells, self.R, quads, owners)
-        self.tables, info = vci.vci_correct(self.tables, self.points, md.cells, md.X, solver.fe_points, b,
+        self.tables, info = vci.vci_correct(self.tables, self.points, md.cells, md.X, self.store.fe_points, b,
                                             lam0=getattr(self, "_vci_lam", None), return_info=True)
         self._vci_lam = info["lam"]
         self.vci_residual = info["residual_after"]
@@ -259,26 +285,33 @@ class RKPointSet:
             msgs = [m for m in comm.allgather(msg) if m]
             raise CouplingError(msgs[0])
 
-    # ---- solver hooks -----------------------------------------------------------------------------
-    def add_forces(self, solver, fe_result, geometry, state, mats, ctrl):
-        """Add the RK/coupled points' forces; merge their results with the FE loop's 7-tuple."""
+    # ---- the contributor contract ---------------------------------------------------------------
+    def forces(self, dt):
         if self.points.size == 0:
-            return fe_result
+            return NO_LIMIT
         offsets, nodes, _, dpsi_dX, volume0 = self.tables
-        dt, hg, bq, bl, _ = ctrl
-        res = rk_forces_flat(self.points, self.rows, solver.mesh.cells, solver.x, solver.v, offsets, nodes, dpsi_dX,
-                             volume0, *state[:4], state[5], *mats, float(dt), float(hg), float(bq), float(bl),
-                             solver.force, self._grad_v, self._deps, self._rk_work)
-        e_int, e_hg, e_bv = fe_result[0] + res[0], fe_result[1] + res[1], fe_result[2] + res[2]
-        if res[6] != hex_fe.FAIL_NONE:
-            return e_int, e_hg, e_bv, res[3], res[4], res[5], res[6]
-        if res[3] < fe_result[3]:
-            return e_int, e_hg, e_bv, res[3], res[4], -1, hex_fe.FAIL_NONE
-        return e_int, e_hg, e_bv, fe_result[3], fe_result[4], -1, hex_fe.FAIL_NONE
+        s, n = self.store, self.nodes
+        res = rk_forces_flat(self.points, self.rows, self.mesh.cells, n.x, n.v, offsets, nodes, dpsi_dX, volume0,
+                             s.stress, s.history, s.wave_modulus, s.volume, s.dissipation_memory, s.part, s.kinds,
+                             s.params, s.density, float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear,
+                             n.f_int, self._grad_v, self._deps, self._rk_work)
+        step = self.ledger.step
+        step[self._k_int] += res[0]
+        step[self._k_hg] += res[1]
+        step[self._k_bv] += res[2]
+        return res[3], res[4], res[6], res[5]
 
-    def _trigger_values(self, solver, points):
-        """Trigger variable at ``points``: a stress measure or a material history variable."""
-        stress = solver.state.stress[points]
+    def describe(self, place):
+        c = self.nodes.x[self.mesh.cells[place]].mean(axis=0)
+        return f"cell {int(self.mesh.global_cells[place])} at ({c[0]:.4g}, {c[1]:.4g}, {c[2]:.4g}) m"
+
+    def failure_message(self, code):
+        return FAIL_MESSAGES_RK.get(code, f"failure code {code}")
+
+    def trigger_values(self, points) -> np.ndarray:
+        """Trigger variable at ``points``: a stress measure (Pa) or a material history variable."""
+        store = self.store
+        stress = store.stress[points]
         if self.trigger_name == "pressure":
             return -(stress[:, 0] + stress[:, 1] + stress[:, 2]) / 3.0
         if self.trigger_name == "von_mises":
@@ -286,48 +319,46 @@ class RKPointSet:
             dev = stress[:, :3] - p[:, None]
             j2 = 0.5 * np.sum(dev ** 2, axis=1) + np.sum(stress[:, 3:] ** 2, axis=1)
             return np.sqrt(3.0 * j2)
-        columns = self._columns if hasattr(self, "_columns") else self._trigger_columns(solver)
-        self._columns = columns
-        if len(columns) == 1 and len(solver.model.parts) == 1:
-            return solver.state.history[points, columns[0][1]]
+        columns = self._trigger_columns()
         out = np.full(points.size, -np.inf)
         for index, column in columns:
-            in_part = solver.state.part[points] == index
-            out[in_part] = solver.state.history[points[in_part], column]
+            in_part = store.part[points] == index
+            out[in_part] = store.history[points[in_part], column]
         return out
 
-    def _trigger_columns(self, solver):
+    def _trigger_columns(self):
         if self.trigger_name in STRESS_TRIGGERS:
             return []
         cols = []
-        for index, part in enumerate(solver.model.parts):
+        for index, part in enumerate(self.model.parts):
             if self.trigger_name in part.material.history_names:
                 cols.append((index, part.material.history_index(self.trigger_name)))
         if not cols:
-            names = sorted({n for p in solver.model.parts for n in p.material.history_names})
+            names = sorted({n for p in self.model.parts for n in p.material.history_names})
             raise KeyError(f"no material has this history variable; known: {names}")
         return cols
 
-    def after_step(self, solver) -> int:
-        """Test the trigger and convert; returns the number of newly triggered points (global)."""
+    def after_step(self) -> bool:
+        """Test the trigger and convert (collective); True when points converted on any rank."""
         if self.method != "coupled":
-            return 0
-        if getattr(self, "_candidates_for", None) is not solver.fe_points:
+            return False
+        store = self.store
+        if getattr(self, "_candidates_for", None) is not store.fe_points:
             # FE points that may convert; recomputed only when the FE list changes
-            self._candidates = solver.fe_points[~self.fe_only[solver.fe_points]]
-            self._candidates_for = solver.fe_points
+            self._candidates = store.fe_points[~self.fe_only[store.fe_points]]
+            self._candidates_for = store.fe_points
             self._fired = np.empty_like(self._candidates)
-        state = solver.state
-        n_fired = fired_points(self._candidates, self._trigger_kind, state.part, self._part_column, state.history,
-                               state.stress, float(self.trigger_threshold), self._fired)
-        comm = solver.comm
+        n_fired = fired_points(self._candidates, self._trigger_kind, store.part, self._part_column, store.history,
+                               store.stress, float(self.trigger_threshold), self._fired)
+        comm = self.mesh.comm
         n_new = comm.allreduce(n_fired) if comm.size > 1 else n_fired
         if n_new == 0:
-            return 0
+            return False
         fired = self._fired[:n_fired].copy()
-        solver.state.triggered[fired] = 1.0
+        store.triggered[fired] = 1.0
         centres = np.concatenate(comm.allgather(self.centroids[fired])) if comm.size > 1 else self.centroids[fired]
         self._triggered = centres if not hasattr(self, "_triggered") else np.vstack([self._triggered, centres])
+        seen = self.R.copy() if self.listeners else None
         # R = f(distance to the nearest triggered point), f decreasing, and R never decreases: R already
         # holds f of the older points, so only cells within d2 of the new ones can change
         if getattr(self, "_centroid_tree", None) is None:
@@ -339,35 +370,68 @@ class RKPointSet:
             d, _ = cKDTree(centres).query(self.centroids[cells])
             R_new = np.clip((self.d2 - d) / (self.d2 - self.d1), 0.0, 1.0)
             self.R[cells] = np.maximum(self.R[cells], R_new)
-        self._rebuild(solver)
-        self.conversions += n_new
-        return n_new
+        self._rebuild()
+        self.conversion_events.append((self.nodes.t, self.global_count()))
+        if self.listeners:
+            new_cells = np.flatnonzero((seen == 0.0) & (self.R > 0.0))
+            for listener in self.listeners:
+                listener(self, new_cells, seen)
+        return True
 
-    def global_count(self, solver) -> int:
-        return solver.comm.allreduce(int(self.points.size))
+    def global_count(self) -> int:
+        """RK and coupled points on all ranks."""
+        return self.mesh.comm.allreduce(int(self.points.size))
 
-    def after_restore(self, solver):
+    def checkpoint(self):
+        return {}, {"conversion_events": [list(e) for e in self.conversion_events]}
+
+    def restore(self, arrays, meta):
+        self.conversion_events = [tuple(e) for e in meta.get("conversion_events", [])]
         self._rk_cache = None
-        self._triggered = self.centroids[solver.state.triggered > 0.0]
-        if solver.comm.size > 1:
-            self._triggered = np.concatenate(solver.comm.allgather(self._triggered))
-        self._rebuild(solver)
+        comm = self.mesh.comm
+        self._triggered = self.centroids[self.store.triggered > 0.0]
+        if comm.size > 1:
+            self._triggered = np.concatenate(comm.allgather(self._triggered))
+        self._rebuild()
 
-    def node_classes(self, solver) -> np.ndarray:
+    def node_classes(self) -> np.ndarray:
         """Per local node: 0 FE, 1 coupled, 2 RK (from the R of the points it touches)."""
-        md = solver.mesh
+        md = self.mesh
         cls = np.empty(md.num_nodes, dtype=np.int64)
         # np.maximum.at over the cells costs about 1 ms; the uuc scene asks at most history rows
         _node_classes_into(md.cells, self.R, np.empty(md.num_nodes), np.empty(md.num_nodes), cls)
         return cls
 
-    def summary(self, solver) -> dict:
-        comm = solver.comm
-        return {"rk_points": self.global_count(solver),
-                "fe_layer_points": comm.allreduce(int(self.fe_only.sum())) if self.method != "fe" else 0,
-                "points_converted": self.conversions, "rk_support": self.support,
-                "rk_integration": self.integration, "vci_residual": getattr(self, "vci_residual", None),
-                "blend_d1_m": self.d1, "blend_d2_m": self.d2}
+    def open_output(self, directory):
+        from fecrk import io
+        self._particles = io.ParticleOutput(os.path.join(directory, "particles.pvd"), self.mesh.comm)
+
+    def write_output(self, t):
+        """The RK and coupled nodes as a point cloud (node class 1 coupled, 2 RK)."""
+        if self._particles is None:
+            return
+        md, nodes = self.mesh, self.nodes
+        own = slice(0, md.num_nodes_owned)
+        cls = self.node_classes()[own]
+        keep = cls > 0
+        if md.comm.allreduce(int(keep.sum())) > 0:
+            x, v = nodes.x[own], nodes.v[own]
+            self._particles.write(t, x[keep], md.global_nodes[own][keep],
+                                  {"velocity": v[keep], "displacement": (x - md.X[own])[keep],
+                                   "node_class": cls[keep].astype(np.float64)})
+
+    def close_output(self):
+        if self._particles is not None:
+            self._particles.close()
+            self._particles = None
+
+    def summary(self) -> dict:
+        comm = self.mesh.comm
+        return {"rk_points": self.global_count(),
+                "fe_layer_points": comm.allreduce(int(self.fe_only.sum())),
+                "rk_support": self.support, "rk_integration": self.integration,
+                "vci_residual": getattr(self, "vci_residual", None),
+                "blend_d1_m": self.d1, "blend_d2_m": self.d2, "conversion_events": self.conversion_events}
 
 
 def select_rows(rows, keep):
@@ -393,11 +457,3 @@ def merge_rows(a, b):
     index = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) + np.arange(counts.sum())
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     return points[order], offsets, nodes[index], psi[index], dpsi[index]
-
-
-FAILURE_MESSAGES = FAIL_MESSAGES_RK
-
-
-def install(solver) -> RKPointSet:
-    """The RK / coupled point set for ``solver.options.method``."""
-    return RKPointSet(solver)

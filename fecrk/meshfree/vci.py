@@ -505,7 +505,7 @@ def vci_correct(tables, points, cells, X, fe_points, b, *, rtol=1e-13, maxiter=2
         tables: ``(offsets, nodes, psi, dpsi_dX, volume0)`` of :func:`fecrk.elements.hex_rk.build_point_tables`.
         points: (P,) cell ids of the rows (row k is cell ``points[k]``); only checked against fe_points.
         cells: (C, 8) FB cell table; X: (N, 3) reference coordinates (m).
-        fe_points: cell ids of the FE Gauss points (all cells not in ``points``; ``solver.fe_points``).
+        fe_points: cell ids of the FE Gauss points (all cells not in ``points``; ``store.fe_points``).
         b: (N, 3) boundary integrals of :func:`boundary_shape_integrals`.
         rtol: CG stops when every node's residual is below ``rtol`` times the largest ``gross``
             (sum of the magnitudes of its terms; see :func:`volume_integrals`).

@@ -55,7 +55,7 @@ from fecrk.model import Model
 from fecrk.scenes.base import Field, Scene, SceneError
 
 #: Normalised damage at which a point is due for FE -> RK conversion (DESIGN.md, coupling trigger)
-TRIGGER_DELTA = 1.995
+TRIGGER_DELTA = 1.995       # the paper's conversion damage (default trigger_threshold)
 
 #: Displacement magnification of the conversion.png panels (the strains are ~1 %)
 PICTURE_DISPLACEMENT_SCALE = 10.0
@@ -197,6 +197,8 @@ class UUC(Scene):
         self._row_load = 0.0
         self._conversions = []                    # local records, one per conversion (see _watch)
         self._watching = False
+        # the damage at which points convert: the configured threshold when delta triggers
+        self.trigger_delta = c["trigger_threshold"] if c["trigger_variable"] == "delta" else TRIGGER_DELTA
         probes = [("deflection", "m", self.top_deflection),
                   ("axial_load", "N", self.axial_load),
                   ("bottom_load", "N", self.bottom_load),
@@ -238,10 +240,10 @@ class UUC(Scene):
         return num / den if den > 0 else 0.0
 
     def triggered_fraction(self, solver) -> float:
-        """Volume fraction of points at delta >= 1.995 (the FE -> RK trigger); records the first."""
+        """Volume fraction of points whose delta reached the conversion threshold; records the first."""
         d = self._delta(solver)
         w = solver.state.volume0
-        hit = d >= TRIGGER_DELTA
+        hit = d >= self.trigger_delta
         num = solver.comm.allreduce(float(np.sum(w[hit])))
         den = solver.comm.allreduce(float(np.sum(w)))
         if self._trigger is None and num > 0:
@@ -259,7 +261,7 @@ class UUC(Scene):
         drops the later ones; a snapshot at multiple m > 1 is taken at the first history row with
         deflection >= m x the deflection at the peak.
         """
-        if solver.rk is None:
+        if solver.contributor("hex-rk") is None:
             return 0.0
         self._watch(solver)
         R = solver.state.coupling
@@ -282,36 +284,30 @@ class UUC(Scene):
         own = solver.mesh.num_nodes_owned
         return dict(label=label, time=solver.t, deflection=self.deflection(solver.t), load=load,
                     x=solver.x[:own].copy(), R=solver.state.coupling.copy(),
-                    classes=solver.rk.node_classes(solver)[:own].copy(),
+                    classes=solver.contributor("hex-rk").node_classes()[:own].copy(),
                     triggered=sum(int(r["triggered"].sum()) for r in self._conversions))
 
     def _watch(self, solver):
         """Record every conversion with the damage of the converted points at that moment.
 
-        The solver tests the trigger after each step (fecrk.meshfree.coupling.RKPointSet.after_step), between
-        history rows: this wraps that call on the run's point set (installed at the first history
-        row, before the first step). Per conversion: the local cells whose R left 0, their delta and
-        R, and which of them were triggered (their own trigger variable reached the threshold).
+        Registered on the RK family's conversion listeners (fecrk.meshfree.coupling.HexRK) at the
+        first history row, before the first step. Per conversion: the local cells whose R left 0,
+        their delta and R, and which of them were triggered (their own trigger variable reached the
+        threshold).
         """
-        rk = solver.rk
+        rk = solver.contributor("hex-rk")
         if self._watching or rk is None or rk.method != "coupled":
             return
         self._watching = True
-        original = rk.after_step
-        seen = rk.R.copy()
         records = self._conversions
 
-        def after_step(s):
-            n_new = original(s)
-            if n_new:
-                new = np.flatnonzero((seen == 0.0) & (rk.R > 0.0))
-                trig = rk._trigger_values(s, new) >= rk.trigger_threshold
-                records.append(dict(time=s.t, cells=new, delta=self._delta(s)[new].copy(),
-                                    R=rk.R[new].copy(), triggered=trig, r_decreased=bool(np.any(rk.R < seen))))
-                seen[:] = rk.R
-            return n_new
+        def record(family, new, R_before):
+            trig = family.trigger_values(new) >= family.trigger_threshold
+            records.append(dict(time=solver.t, cells=new, delta=self._delta(solver)[new].copy(),
+                                R=family.R[new].copy(), triggered=trig,
+                                r_decreased=bool(np.any(family.R < R_before))))
 
-        rk.after_step = after_step
+        rk.listeners.append(record)
 
     # ---- results ----------------------------------------------------------------------------------
     def postprocess(self, solver, result):
@@ -329,7 +325,7 @@ class UUC(Scene):
         out["model"] = dict(symmetry=self.config["symmetry"], load_factor=self.load_factor,
                             youngs_modulus=self.material().youngs_modulus, area=self.area)
         self._plot(h, os.path.join(result.output_dir, "load_deflection.png"), solver.comm)
-        if solver.rk is not None:
+        if solver.contributor("hex-rk") is not None:
             out.update(self.conversion_results(solver, result, h, out))
         return out
 
@@ -384,7 +380,7 @@ class UUC(Scene):
         from scipy.spatial import cKDTree
 
         from fecrk.meshfree.coupling import NODE_COUPLED, NODE_RK
-        comm, md, rk = solver.comm, solver.mesh, solver.rk
+        comm, md, rk = solver.comm, solver.mesh, solver.contributor("hex-rk")
         snaps = [self._snaps[m] for m in self._multiples if m in self._snaps]
         snaps.append(self._snapshot(solver, "end", float(h["axial_load"][-1])))
         d_pk, p_pk = curve["deflection_at_peak"], curve["peak_load"]
@@ -400,7 +396,7 @@ class UUC(Scene):
         else:
             out.update(first_conversion_time=None, first_conversion_deflection=None,
                        first_conversion_over_peak=None, first_conversion_load_over_peak=None)
-        out["rk_points_final"] = int(result.summary.get("rk_points", rk.global_count(solver)))
+        out["rk_points_final"] = int(result.summary.get("rk_points", rk.global_count()))
         out["fe_layer_points"] = int(result.summary.get("fe_layer_points", 0))
         # the damage of the converted points at the moment they converted
         recs = self._conversions

@@ -1,0 +1,30 @@
+"""The built-in force contributors: one factory per line, asked in this order.
+
+A factory takes ``(model, options)`` and returns the contributors (:mod:`fecrk.contributors`) this
+model needs from it (an empty list when it needs none). A new element family, load or interaction
+is one module plus one line here; a contributor for one run only goes through
+``model.add_contributor``.
+"""
+from __future__ import annotations
+
+from fecrk.elements.hex_fe import HexFE
+from fecrk.loads import body_force, pressures
+from fecrk.meshfree.coupling import HexRK
+
+
+def hexahedra(model, options) -> list:
+    """The model's parts as hexahedra: the FE family, and the RK/coupled family unless method = fe."""
+    fe = HexFE(model, options)
+    return [fe] if options.method == "fe" else [fe, HexRK(model, options, fe.state)]
+
+
+FACTORIES = [
+    hexahedra,
+    body_force,
+    pressures,
+]
+
+
+def build(model, options) -> list:
+    """Every built-in contributor the model needs, in :data:`FACTORIES` order."""
+    return [c for factory in FACTORIES for c in factory(model, options)]
