@@ -1,18 +1,85 @@
 """The FE force kernel fecrk.elements.hex_fe: its SIMD batches against plain numpy references, the loop
-variants (serial scatter, point blocks, threaded), failure codes.
+variants (serial scatter, point blocks, threaded), failure codes, and its internal force against
+DOLFINx's own assembly on distorted hexahedra.
 
 Operators of fecrk.elements.hex_ops are tested in tests/test_hex_ops.py; the shared meshes and
 references are in tests/kernel_reference.py.
 
 Run: .venv/bin/python -m pytest -q tests/test_hex_fe.py
 """
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+
 import numpy as np
 import pytest
+from mpi4py import MPI
 
+from fecrk import dolfinx_compat as compat
 from fecrk.elements import hex_fe
 from fecrk.elements import hex_ops
+from fecrk.mesh import mesh_data
 from kernel_reference import LAM, MU, RHO, box, random_cell, reference_point, rel, run, voigt
 
+TESTS = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(TESTS)
+
+
+# ---- DOLFINx (0.5.2 API) --------------------------------------------------------------------------------
+# Every DOLFINx call of this module is in the two functions below, so that a port touches this block alone.
+
+def dolfinx_box(comm, upper, cells, distortion=0.0, affine=None, seed=1):
+    """fecrk MeshData of DOLFINx's hexahedral box [0, upper] with ``cells`` = (nx, ny, nz) cells.
+
+    Every node (interior and boundary) moves by a uniform random vector of up to ``distortion`` times the
+    cell size per component, drawn from one table over the lattice, so a node shared by two ranks moves
+    the same way on both; then the optional ``affine`` (3, 3) maps the whole mesh (a parallelepiped mesh
+    when ``distortion`` = 0). The geometry is moved in place before mesh_data reads it.
+    """
+    import dolfinx.mesh
+    upper = np.asarray(upper, float)
+    n = np.asarray(cells)
+    msh = dolfinx.mesh.create_box(comm, [np.zeros(3), upper], list(n), dolfinx.mesh.CellType.hexahedron)
+    x = msh.geometry.x                            # (geometry nodes, 3), owned and ghost
+    h = upper / n
+    lattice = np.rint(x[:, :3] / h).astype(np.int64)
+    shift = np.random.default_rng(seed).uniform(-1.0, 1.0, tuple(n + 1) + (3,)) * distortion * h
+    y = x[:, :3] + shift[lattice[:, 0], lattice[:, 1], lattice[:, 2]]
+    x[:, :3] = y if affine is None else y @ np.asarray(affine, float).T
+    return mesh_data(msh)
+
+
+def dolfinx_internal_force(md, stress, degree):
+    """DOLFINx's internal force: ``assemble_vector`` of ``inner(sigma, grad(v)) * dx`` at quadrature degree
+    ``degree``, sigma the DG0 tensor of the cells' Voigt ``stress`` (num_cells, 6), v a test function of
+    the P1 vector space ``md.V``. Ghost contributions are added into their owners and copied back (the
+    solver's reverse + forward scatter). Returns (num_nodes, 3) in fecrk's node numbering, which is
+    the P1 space's block dofs (mesh_data: X[dofs] = geometry.x[geometry dofs]); checked here against
+    DOLFINx's dof coordinates.
+    """
+    import dolfinx.fem
+    import dolfinx.la
+    import ufl
+    scale = np.max(np.abs(md.X)) if md.num_nodes else 1.0
+    assert np.max(np.abs(md.V.tabulate_dof_coordinates() - md.X), initial=0.0) <= 1e-14 * scale
+    T = dolfinx.fem.TensorFunctionSpace(md.msh, ("DG", 0))
+    sigma = dolfinx.fem.Function(T)
+    values = sigma.x.array.reshape(-1, T.dofmap.bs)               # one row-major 3 x 3 block per cell
+    for c in range(md.num_cells):
+        values[T.dofmap.cell_dofs(c)[0]] = voigt(stress[c]).ravel()
+    sigma.x.scatter_forward()
+    v = ufl.TestFunction(md.V)
+    form = dolfinx.fem.form(ufl.inner(sigma, ufl.grad(v)) * ufl.dx(metadata={"quadrature_degree": degree}))
+    f = dolfinx.fem.Function(md.V)
+    dolfinx.fem.assemble_vector(f.x.array, form)
+    f.x.scatter_reverse(dolfinx.la.ScatterMode.add)
+    f.x.scatter_forward()
+    return f.x.array.reshape(-1, 3).copy()
+
+
+# ---- The kernel tests ----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("hg", [0.0, 0.1])
 @pytest.mark.parametrize("compress", [False, True])
@@ -212,3 +279,129 @@ def test_elastic_fast_path_equals_material_dispatch():
     assert np.array_equal(results[0][0][elastic], results[1][0][elastic])     # stress, bit for bit
     assert np.array_equal(results[0][2][elastic], results[1][2][elastic])     # wave modulus
     assert not np.array_equal(results[0][0][10], results[1][0][10])          # point 10 did change model
+
+
+
+
+# ---- The internal force against DOLFINx ----------------------------------------------------------------
+# A DG0 stress integrated against grad v over a trilinear hexahedron: the FB B vectors are the exact
+# integrals of the shape-function gradients over the cell, so fecrk's one-point force equals DOLFINx's
+# vector assembly at any quadrature that integrates (grad N) det J exactly (degree 2 on a hexahedron:
+# 2 x 2 x 2 points, exact to degree 3 per direction; the integrand is of degree 2). One-point quadrature
+# (degree 1) evaluates grad N at the centre only: exact on a parallelepiped (constant Jacobian), not on
+# a distorted cell.
+
+UPPER, CELLS = (0.3, 0.4, 0.3), (3, 4, 3)       # h = 0.1; 36 cells: 4 full SIMD batches and one of 4
+SHEAR_STRETCH = np.array([[1.3, 0.4, 0.2], [0.1, 0.7, -0.3], [0.0, 0.25, 1.1]])
+
+
+def fecrk_internal_force(md, stress):
+    """f_int of fecrk's production FE entry point (fe_forces_flat) at dt = 0, hourglass control and bulk
+    viscosity off, into a DOLFINx vector reverse- and forward-scattered as the solver does; returns
+    (force (num_nodes, 3), force before the scatter). Also checks that dt = 0 leaves the stress alone."""
+    nc = md.num_cells
+    s = stress.copy()
+    state = (s, np.zeros((nc, 1)), np.full(nc, LAM + 2 * MU), np.zeros(nc), np.zeros(nc), np.zeros((nc, 13)))
+    mats = (np.zeros(nc, dtype=np.int64), np.zeros(1, dtype=np.int64), np.array([[LAM, MU]]), np.array([RHO]))
+    fn = compat.function(md.V, "force")
+    force = fn.x.array.reshape(-1, 3)
+    v = np.random.default_rng(3).standard_normal(md.X.shape)      # acts through nothing at dt = 0, hg = 0
+    out = hex_fe.fe_forces_flat(np.arange(nc, dtype=np.int64), md.cells, md.X.copy(), v, *state, *mats, 0.0, 0.0,
+                                0.0, 0.0, True, force, np.empty(hex_fe.SCRATCH_SIZE))
+    assert out[6] == hex_fe.FAIL_NONE, hex_fe.FAIL_MESSAGES.get(out[6])
+    assert np.array_equal(s, stress)
+    local = force.copy()
+    if md.comm.size > 1:
+        compat.scatter_reverse_add(fn.x)
+        compat.scatter_forward(fn.x)
+    return force.copy(), local
+
+
+def random_stresses(md, seed):
+    """A random symmetric stress per cell (Pa), different in every cell."""
+    return 1e6 * np.random.default_rng(seed).standard_normal((md.num_cells, 6))
+
+
+def force_difference(md, f, g, owned_only=False):
+    """max |f - g| / max |g| over all ranks (owned nodes only, or owned and ghost)."""
+    n = md.num_nodes_owned if owned_only else md.num_nodes
+    diff = md.comm.allreduce(float(np.max(np.abs(f[:n] - g[:n]), initial=0.0)), op=MPI.MAX)
+    return diff / md.comm.allreduce(float(np.max(np.abs(g[:n]), initial=0.0)), op=MPI.MAX)
+
+
+def assert_cells_valid(md):
+    for p in range(md.num_cells):
+        assert hex_ops.min_corner_jacobian(md.X[md.cells[p]]) > 0.0
+
+
+@pytest.mark.parametrize("degree", [2, 3])
+def test_internal_force_equals_dolfinx_assembly_on_distorted_hexahedra(degree):
+    md = dolfinx_box(MPI.COMM_SELF, UPPER, CELLS, distortion=0.15)
+    assert_cells_valid(md)
+    stress = random_stresses(md, 11)
+    f, _ = fecrk_internal_force(md, stress)
+    g = dolfinx_internal_force(md, stress, degree)
+    err = force_difference(md, f, g)
+    print(f"\ndistorted mesh, DOLFINx quadrature degree {degree}: relative force difference {err:.3e}")
+    assert err < 1e-12
+
+
+def test_one_point_dolfinx_quadrature_is_exact_on_parallelepipeds_only():
+    distorted = dolfinx_box(MPI.COMM_SELF, UPPER, CELLS, distortion=0.15)
+    parallelepiped = dolfinx_box(MPI.COMM_SELF, UPPER, CELLS, affine=SHEAR_STRETCH)
+    errors = {}
+    for name, md in (("distorted", distorted), ("parallelepiped", parallelepiped)):
+        assert_cells_valid(md)
+        stress = random_stresses(md, 12)
+        f, _ = fecrk_internal_force(md, stress)
+        for degree in (1, 2):
+            errors[name, degree] = force_difference(md, f, dolfinx_internal_force(md, stress, degree))
+    print("\nrelative force difference fecrk - DOLFINx:",
+          ", ".join(f"{name} degree {q}: {e:.3e}" for (name, q), e in errors.items()))
+    assert errors["distorted", 1] > 1e-6          # one point misses the non-constant Jacobian (about 3e-2)
+    assert errors["distorted", 2] < 1e-12
+    assert errors["parallelepiped", 1] < 1e-12
+    assert errors["parallelepiped", 2] < 1e-12
+
+
+def mpi_case():
+    """Run by test_internal_force_equals_dolfinx_assembly_on_two_ranks under mpirun -n 2."""
+    comm = MPI.COMM_WORLD
+    assert comm.size == 2
+    md = dolfinx_box(comm, (0.4, 0.4, 0.4), (4, 4, 4), distortion=0.15)
+    assert md.num_cells > 0
+    assert comm.allreduce(md.num_nodes - md.num_nodes_owned) > 0, "expected ghost nodes"
+    assert_cells_valid(md)
+    stress = random_stresses(md, 20 + comm.rank)
+    f, local = fecrk_internal_force(md, stress)
+    g = dolfinx_internal_force(md, stress, 2)
+    err = force_difference(md, f, g)
+    err_owned = force_difference(md, f, g, owned_only=True)
+    unscattered = force_difference(md, local, g, owned_only=True)
+    if comm.rank == 0:
+        print(f"MPI-FE-OK relative difference {err:.3e} (owned nodes {err_owned:.3e}; "
+              f"before the reverse scatter {unscattered:.3e})")
+    assert err < 1e-12 and err_owned < 1e-12
+    assert unscattered > 1e-3          # the interface nodes needed the other rank's cells
+
+
+@pytest.mark.mpi
+def test_internal_force_equals_dolfinx_assembly_on_two_ranks(tmp_path):
+    if MPI.COMM_WORLD.size > 1:
+        pytest.skip("launches its own mpirun; run this test in serial")
+    mpirun = shutil.which("mpirun")
+    if mpirun is None:
+        pytest.skip("mpirun not found")
+    script = tmp_path / "fe_vs_dolfinx.py"
+    script.write_text(textwrap.dedent(f"""\
+        import sys
+        sys.path.insert(0, {TESTS!r})
+        import test_hex_fe
+        test_hex_fe.mpi_case()
+        """))
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "PMI_"))}
+    env["PYTHONPATH"] = os.pathsep.join([ROOT, TESTS] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    proc = subprocess.run([mpirun, "--allow-run-as-root", "--oversubscribe", "-n", "2", sys.executable, str(script)],
+                          capture_output=True, text=True, timeout=600, env=env, cwd=str(tmp_path))
+    assert proc.returncode == 0 and "MPI-FE-OK" in proc.stdout, proc.stdout[-3000:] + proc.stderr[-3000:]
+    print("\n" + [line for line in proc.stdout.splitlines() if "MPI-FE-OK" in line][0])
