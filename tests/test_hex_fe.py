@@ -1,6 +1,6 @@
 """The FE force kernel fecrk.elements.hex_fe: its SIMD batches against plain numpy references, the loop
-variants (serial scatter, point blocks, threaded), failure codes, and its internal force against
-DOLFINx's own assembly on distorted hexahedra.
+variants (serial scatter, point blocks, threaded, the flat production entry point fe_forces_flat), failure
+codes, and its internal force against DOLFINx's own assembly on distorted hexahedra.
 
 Operators of fecrk.elements.hex_ops are tested in tests/test_hex_ops.py; the shared meshes and
 references are in tests/kernel_reference.py.
@@ -405,3 +405,67 @@ def test_internal_force_equals_dolfinx_assembly_on_two_ranks(tmp_path):
                           capture_output=True, text=True, timeout=600, env=env, cwd=str(tmp_path))
     assert proc.returncode == 0 and "MPI-FE-OK" in proc.stdout, proc.stdout[-3000:] + proc.stderr[-3000:]
     print("\n" + [line for line in proc.stdout.splitlines() if "MPI-FE-OK" in line][0])
+
+
+# ---- The flat production entry point -------------------------------------------------------------------
+
+def _materials(material, nc):
+    """(materials tuple, history, wave modulus) of ``nc`` points: all elastic, all K&C, or alternating."""
+    from fecrk.materials import LinearElastic
+    from fecrk.materials.kcc import KCCConcrete
+    models = [LinearElastic(2400.0, 30e9, 0.2), KCCConcrete.from_fc(40e6)]
+    part = {"elastic": np.zeros(nc), "kcc": np.ones(nc), "mixed": np.arange(nc) % 2}[material].astype(np.int64)
+    params = np.zeros((2, max(m.params.size for m in models)))
+    for k, m in enumerate(models):
+        params[k, :m.params.size] = m.params
+    history = np.zeros((nc, max(max(m.num_history for m in models), 1)))
+    for k, m in enumerate(models):
+        history[part == k, :m.num_history] = m.initial_history()
+    modulus = np.array([models[k].wave_modulus() for k in part])
+    mats = (part, np.array([m.kind for m in models], dtype=np.int64), params, np.array([m.density for m in models]))
+    return mats, history, modulus
+
+
+@pytest.mark.parametrize("subset", [False, True])
+@pytest.mark.parametrize("material", ["elastic", "kcc", "mixed"])
+def test_flat_entry_point_equals_serial_bit_for_bit(material, subset):
+    """fe_forces_flat (what the solver calls) against fe_forces_serial with the tuple arguments: the same
+    forces, state and returned tuple, bit for bit, over four calls (the solver's first call at dt = 0,
+    then three compressive steps, hourglass control and bulk viscosity on), with a scratch that starts
+    as NaN and is reused between calls."""
+    rng = np.random.default_rng(17)
+    X, cells = box(5, 0.01)                       # 125 cells: 15 SIMD batches and one of 5
+    nc = cells.shape[0]
+    x = X + 0.0015 * rng.uniform(-1, 1, X.shape)
+    v = -300.0 * (X - X.mean(0)) + 2.0 * rng.standard_normal(X.shape)     # compression, strain rate 300 / s
+    points = np.arange(nc, dtype=np.int64)
+    if subset:                                    # a point set as after conversions: some points, any order
+        points = rng.permutation(nc)[: nc - 17].astype(np.int64)
+    mats, history, modulus = _materials(material, nc)
+    stress0 = 1e5 * rng.standard_normal((nc, 6))
+    state = {}
+    for path in ("serial", "flat"):
+        state[path] = (stress0.copy(), history.copy(), modulus.copy(), np.zeros(nc), np.zeros(nc),
+                       np.zeros((nc, 13)))
+    scratch = np.full(hex_fe.SCRATCH_SIZE, np.nan)
+    for call, dt in enumerate((0.0, 2e-7, 2e-7, 1e-7)):
+        x = x + dt * v
+        ctrl = (dt, 0.1, 1.5, 0.06, True)
+        f_serial = np.zeros_like(x)
+        out_serial = hex_fe.fe_forces_serial(points, (cells, x, v), state["serial"], mats, ctrl, f_serial)
+        f_flat = np.zeros_like(x)
+        out_flat = hex_fe.fe_forces_flat(points, cells, x, v, *state["flat"], *mats, *ctrl, f_flat, scratch)
+        assert out_serial[6] == hex_fe.FAIL_NONE
+        assert out_flat == out_serial
+        assert np.array_equal(f_flat, f_serial)
+        assert np.any(f_serial != 0.0)
+        for a, b in zip(state["flat"], state["serial"]):
+            assert np.array_equal(a, b)
+        if call == 0:                             # the solver's reference volumes after its first call
+            for path in state:
+                state[path][4][:] = state[path][3]
+    skipped = np.setdiff1d(np.arange(nc), points)
+    assert np.array_equal(state["flat"][0][skipped], stress0[skipped])     # points not in the set keep their state
+    kcc = mats[0][points] == 1
+    if kcc.any():                                 # the K&C update did run (its history moved)
+        assert not np.array_equal(state["flat"][1][points[kcc]], history[points[kcc]])
