@@ -1,5 +1,13 @@
-"""Shared helpers of the hexahedron tests: meshes, kernel calls and plain numpy references."""
+"""Shared helpers of the hexahedron tests: meshes, plain numpy references, and the two-back-end fixture.
+
+``fe_backend`` runs a test once over fecrk's SIMD kernel (:mod:`fecrk.elements.hex_fe`) and once over a
+plain numpy reference of the same FE point step (FB B vectors from :func:`fecrk.elements.hex_ops.
+volume_gradients`, Hughes-Winget rotation, Hooke, ``f = B^T sigma``), as dolfinx_mpc runs each test
+over its two assembly back-ends: an expectation a test states must hold for both. A test module uses it
+by importing it (``from kernel_reference import fe_backend  # noqa: F401``).
+"""
 import numpy as np
+import pytest
 
 from fecrk.elements import hex_fe
 from fecrk.elements import hex_ops
@@ -94,3 +102,34 @@ def reference_point(xe, ve, s0, dt, hg, lam=LAM, mu=MU, rho=RHO, bq=1.5, bl=0.06
 def rel(a, b):
     a, b = np.asarray(a), np.asarray(b)
     return np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300)
+
+
+# ---- Two back-ends of the elastic FE internal force ---------------------------------------------------
+# Both take (x, v, cells, stress0, dt) of linear-elastic points (LAM, MU, RHO) and return the assembled
+# nodal internal force (n, 3) and the new stress (n_cells, 6). Hourglass control and bulk viscosity are
+# off, so f = sum over cells of B^T sigma at the end-of-step geometry.
+
+def kernel_fe_forces(x, v, cells, stress0, dt):
+    """fecrk's SIMD kernel (fe_forces_serial, scattering)."""
+    f, s, out, _, _ = run(x, v, cells, stress0, dt, 0.0, bulk_quadratic=0.0, bulk_linear=0.0)
+    assert out[6] == hex_fe.FAIL_NONE
+    return f, s
+
+
+def numpy_fe_forces(x, v, cells, stress0, dt):
+    """Cell by cell with :func:`reference_point` (B from hex_ops.volume_gradients, f = B^T sigma), np.add.at."""
+    f = np.zeros_like(x)
+    s = np.empty_like(stress0)
+    for p in range(cells.shape[0]):
+        fp, s[p], *_ = reference_point(x[cells[p]], v[cells[p]], stress0[p], dt, 0.0, bq=0.0, bl=0.0)
+        np.add.at(f, cells[p], fp)
+    return f, s
+
+
+FE_BACKENDS = {"kernel": kernel_fe_forces, "numpy": numpy_fe_forces}
+
+
+@pytest.fixture(params=sorted(FE_BACKENDS))
+def fe_backend(request):
+    """Each test that takes this fixture runs twice: over fecrk's kernel and over the numpy reference."""
+    return FE_BACKENDS[request.param]

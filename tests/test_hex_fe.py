@@ -2,8 +2,8 @@
 variants (serial scatter, point blocks, threaded, the flat production entry point fe_forces_flat), failure
 codes, and its internal force against DOLFINx's own assembly on distorted hexahedra.
 
-Operators of fecrk.elements.hex_ops are tested in tests/test_hex_ops.py; the shared meshes and
-references are in tests/kernel_reference.py.
+Operators of fecrk.elements.hex_ops are tested in tests/test_hex_ops.py; the shared meshes, references
+and the two-back-end fixture ``fe_backend`` are in tests/kernel_reference.py.
 
 Run: .venv/bin/python -m pytest -q tests/test_hex_fe.py
 """
@@ -21,7 +21,8 @@ from fecrk import dolfinx_compat as compat
 from fecrk.elements import hex_fe
 from fecrk.elements import hex_ops
 from fecrk.mesh import mesh_data
-from kernel_reference import LAM, MU, RHO, box, random_cell, reference_point, rel, run, voigt
+from kernel_reference import (FE_BACKENDS, LAM, MU, RHO, box, fe_backend, random_cell, reference_point,  # noqa: F401
+                              rel, run, voigt)
 
 TESTS = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(TESTS)
@@ -469,3 +470,64 @@ def test_flat_entry_point_equals_serial_bit_for_bit(material, subset):
     kcc = mats[0][points] == 1
     if kcc.any():                                 # the K&C update did run (its history moved)
         assert not np.array_equal(state["flat"][1][points[kcc]], history[points[kcc]])
+
+
+# ---- The elastic patch over both back-ends (the kernel and the numpy reference) ------------------------
+
+def _patch(rng, n=4, h=0.01, distortion=0.15):
+    """Distorted n^3 patch (every node moved up to ``distortion`` h per component) and its interior nodes."""
+    X, cells = box(n, h)
+    interior = np.all((X > 0.5 * h) & (X < (n - 0.5) * h), axis=1)
+    return X + distortion * h * rng.uniform(-1, 1, X.shape), cells, interior
+
+
+def _volumes(x, cells):
+    return np.array([hex_ops.volume_gradients(x[c], np.zeros((8, 3))) for c in cells])
+
+
+def test_elastic_patch_uniform_stress(fe_backend):
+    """A uniform stress on a distorted patch: no force on interior nodes, none in total, and the virial
+    sum_I x_I (x) f_I = sum_cells V sigma (X^T B = V I in every cell); dt = 0 keeps the stress."""
+    rng = np.random.default_rng(23)
+    x, cells, interior = _patch(rng)
+    sigma = 1e6 * rng.standard_normal(6)
+    stress = np.tile(sigma, (cells.shape[0], 1))
+    f, s = fe_backend(x, rng.standard_normal(x.shape), cells, stress, 0.0)
+    assert np.array_equal(s, stress)
+    scale = np.max(np.abs(f))
+    assert scale > 0.0
+    assert np.max(np.abs(f[interior])) <= 1e-12 * scale
+    assert np.max(np.abs(f.sum(0))) <= 1e-12 * scale
+    assert rel(x.T @ f, _volumes(x, cells).sum() * voigt(sigma)) < 1e-12
+
+
+def test_elastic_patch_linear_velocity(fe_backend):
+    """v = A x + c on a distorted patch from zero stress: every cell gets Hooke of sym(A) dt and the
+    interior nodes stay force free; the virial holds with the cells' new stresses."""
+    rng = np.random.default_rng(29)
+    x_mid, cells, interior = _patch(rng)
+    A = rng.standard_normal((3, 3))
+    v = x_mid @ A.T + rng.standard_normal(3)
+    dt = 1e-6
+    x_end = x_mid + 0.5 * dt * v
+    f, s = fe_backend(x_end, v, cells, np.zeros((cells.shape[0], 6)), dt)
+    D = 0.5 * (A + A.T) * dt
+    expect = LAM * np.trace(D) * np.eye(3) + 2 * MU * D
+    for p in range(cells.shape[0]):
+        assert rel(voigt(s[p]), expect) < 1e-10
+    scale = np.max(np.abs(f))
+    assert np.max(np.abs(f[interior])) <= 1e-9 * scale
+    virial = sum(vol * voigt(sp) for vol, sp in zip(_volumes(x_end, cells), s))
+    assert rel(x_end.T @ f, virial) < 1e-12
+
+
+def test_fe_backends_agree():
+    """The kernel and the numpy reference over the same inputs: random stresses and velocities, a step."""
+    rng = np.random.default_rng(31)
+    x, cells, _ = _patch(rng, n=5)
+    v = rng.standard_normal(x.shape)
+    stress0 = 1e6 * rng.standard_normal((cells.shape[0], 6))
+    for dt in (0.0, 1e-7):
+        (fk, sk), (fn, sn) = (FE_BACKENDS[name](x, v, cells, stress0, dt) for name in ("kernel", "numpy"))
+        assert rel(fk, fn) < 1e-12
+        assert rel(sk, sn) < 1e-12
