@@ -19,8 +19,8 @@ _EXPORTS = {
     "VelocityBC": "fecrk.loads", "fixed": "fecrk.loads", "symmetry": "fecrk.loads",
     "LinearElastic": "fecrk.materials", "MaterialError": "fecrk.materials",
     "KCCConcrete": "fecrk.materials.kcc",
-    "ExplicitSolver": "fecrk.solver", "SolverOptions": "fecrk.solver", "SolverFailure": "fecrk.solver",
-    "OptionError": "fecrk.solver",
+    "ExplicitSolver": "fecrk.solver", "SolverOptions": "fecrk.options", "SolverFailure": "fecrk.solver",
+    "OptionError": "fecrk.options",
     "run_scene": "fecrk.run", "prepare": "fecrk.run",
 }
 

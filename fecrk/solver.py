@@ -29,98 +29,12 @@ from fecrk.elements import hex_fe
 from fecrk.elements.hex_rk import FAIL_MESSAGES_RK as FAIL_MESSAGES
 from fecrk.loads import add_pressure_forces, evaluate
 from fecrk.model import Model
+from fecrk.options import METHODS, OptionError, SolverOptions  # noqa: F401  (declared once, in fecrk.options)
 from fecrk.state import PointState
-
-METHODS = ("fe", "rk", "coupled")
 
 
 class SolverFailure(RuntimeError):
     """The run stopped because the discretisation or the time integration failed."""
-
-
-class OptionError(ValueError):
-    """A solver option is outside its allowed range."""
-
-
-@dataclass
-class SolverOptions:
-    """Solver controls (SI units). Every field is validated before the first step.
-
-    Attributes:
-        t_end: end time (s), > 0.
-        method: "fe", "rk" or "coupled".
-        dt_safety: factor on the stable time step, in (0, 1.5] (above 1 is unstable by design).
-        dt_fixed: impose this time step (s) instead; the run stops if it exceeds the stable limit.
-        dt_floor_ratio: stop when dt falls below this fraction of the first step's dt.
-        hourglass: viscous hourglass coefficient qh, in [0, 0.5] (0 switches control off).
-        bulk_quadratic, bulk_linear: artificial bulk viscosity coefficients (LS-DYNA 1.5, 0.06).
-        check_corners: stop when any corner Jacobian of a cell turns non-positive.
-        threads: numba threads for the point loops (1 = serial kernel with direct scatter).
-        energy_error_limit: stop when the energy error exceeds this (after the first steps).
-        output_dir: where history.csv, fields.xdmf, summary.json and checkpoints go (None: nowhere).
-        history_interval: history output interval (s); None = t_end / 400, 0 = every step.
-        field_interval: XDMF field output interval (s); None = t_end / 10, 0 = only at the end.
-        rk_support: normalised RK support s for the rk and coupled methods, in [1, 3].
-        rk_integration: "gauss" (the paper's one-point quadrature of RK rows) or "vci" (variationally
-            consistent gradients, exact for a uniform stress on irregular meshes; serial only).
-        trigger_variable, trigger_threshold: coupled method: a point converts when this history
-            variable reaches the threshold (default KCC normalised damage delta >= 1.995, Eq. 30).
-        blend_inner, blend_outer: d1 and d2 of the blending ramp of R, as multiples of the largest
-            support size s h of the mesh.
-        checkpoint_interval: simulated time between checkpoints (s); None = only at the end.
-        progress_interval: wall seconds between progress lines (None = silent).
-        max_steps: hard cap on the number of steps.
-    """
-
-    t_end: float
-    method: str = "fe"
-    dt_safety: float = 0.9
-    dt_fixed: float = None
-    dt_floor_ratio: float = 1e-3
-    hourglass: float = 0.1
-    bulk_quadratic: float = 1.5
-    bulk_linear: float = 0.06
-    check_corners: bool = True
-    threads: int = 1
-    energy_error_limit: float = 0.2
-    output_dir: str = None
-    history_interval: float = None
-    field_interval: float = None
-    checkpoint_interval: float = None
-    progress_interval: float = 5.0
-    max_steps: int = 50_000_000
-    rk_support: float = 1.01
-    rk_integration: str = "gauss"
-    trigger_variable: str = "delta"
-    trigger_threshold: float = 1.995
-    blend_inner: float = 1.0
-    blend_outer: float = 2.0
-
-    def validate(self) -> None:
-        def need(name, ok, allowed):
-            if not ok:
-                raise OptionError(f"{name} = {getattr(self, name)!r} is outside the allowed range {allowed}")
-        finite = lambda v: v is not None and np.isfinite(v)  # noqa: E731
-        need("t_end", finite(self.t_end) and self.t_end > 0, "(0, inf) s")
-        need("method", self.method in METHODS, "{" + ", ".join(METHODS) + "}")
-        need("dt_safety", finite(self.dt_safety) and 0 < self.dt_safety <= 1.5, "(0, 1.5]")
-        need("dt_fixed", self.dt_fixed is None or (finite(self.dt_fixed) and self.dt_fixed > 0), "(0, inf) s")
-        need("dt_floor_ratio", finite(self.dt_floor_ratio) and 0 <= self.dt_floor_ratio < 1, "[0, 1)")
-        need("hourglass", finite(self.hourglass) and 0 <= self.hourglass <= 0.5, "[0, 0.5]")
-        need("bulk_quadratic", finite(self.bulk_quadratic) and 0 <= self.bulk_quadratic <= 10, "[0, 10]")
-        need("bulk_linear", finite(self.bulk_linear) and 0 <= self.bulk_linear <= 1, "[0, 1]")
-        need("threads", isinstance(self.threads, (int, np.integer)) and 1 <= self.threads <= 256, "[1, 256]")
-        need("energy_error_limit", finite(self.energy_error_limit) and self.energy_error_limit > 0, "(0, inf)")
-        need("rk_support", finite(self.rk_support) and 1.0 <= self.rk_support <= 3.0, "[1, 3]")
-        need("rk_integration", self.rk_integration in ("gauss", "vci"), "{gauss, vci}")
-        need("blend_inner", finite(self.blend_inner) and 0 <= self.blend_inner <= 100, "[0, 100]")
-        need("blend_outer", finite(self.blend_outer) and self.blend_inner <= self.blend_outer <= 100,
-             "[blend_inner, 100]")
-        need("trigger_threshold", finite(self.trigger_threshold), "a finite number")
-        for name in ("history_interval", "field_interval", "checkpoint_interval"):
-            value = getattr(self, name)
-            need(name, value is None or (finite(value) and value >= 0), "[0, inf) s or None")
-        need("max_steps", int(self.max_steps) > 0, "[1, inf)")
 
 
 @numba.njit(cache=True)
