@@ -6,10 +6,12 @@ files and the Python API all go through :func:`Scene.configure`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+
+from fecrk import options
 
 
 class SceneError(ValueError):
@@ -37,71 +39,61 @@ class Field:
     unit: str = ""
     help: str = ""
 
-    def allowed(self) -> str:
-        if self.choices:
-            return "{" + ", ".join(map(str, self.choices)) + "}"
+    @classmethod
+    def from_option(cls, option: options.Option) -> "Field":
+        """The scene field of a solver option (a required option's default is None: the scene's)."""
+        default = None if option.default is options.REQUIRED else option.default
+        text = option.help + (" (scene default if unset)" if option.default is options.REQUIRED else "")
+        return cls(default, option.kind, option.low, option.high, option.open_low, option.open_high,
+                   option.choices, option.unit, text)
+
+    def allowed(self, unit: bool = True) -> str:
+        return options.allowed_text(self.kind, self.low, self.high, self.open_low, self.open_high, self.choices,
+                                    self.unit if unit else "")
+
+    def parse(self, value):
+        """``value`` (a string from the command line, or a TOML/Python value) as ``kind``; raises ValueError.
+
+        A bool is never a number and a number never a bool; an int field takes 3.0 but not 2.5.
+        """
         if self.kind is bool:
-            return "{true, false}"
-        lo = "(" if self.open_low or self.low == -np.inf else "["
-        hi = ")" if self.open_high or self.high == np.inf else "]"
-        return f"{lo}{self.low:g}, {self.high:g}{hi}" + (f" {self.unit}" if self.unit else "")
+            if isinstance(value, str):
+                if value.lower() not in ("true", "false", "1", "0", "yes", "no", "on", "off"):
+                    raise ValueError
+                return value.lower() in ("true", "1", "yes", "on")
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError
+            return bool(value)
+        if self.kind is str:
+            return str(value)
+        if isinstance(value, (bool, np.bool_)):
+            raise ValueError
+        if self.kind is int:
+            if isinstance(value, (float, np.floating)) and not float(value).is_integer():
+                raise ValueError
+            return int(value)
+        return float(value)
 
     def convert(self, name: str, value):
         """Parse/convert ``value`` and check its range; raises SceneError naming ``name``."""
         if value is None:
             return None
         try:
-            if self.kind is bool:
-                if isinstance(value, str):
-                    if value.lower() not in ("true", "false", "1", "0", "yes", "no", "on", "off"):
-                        raise ValueError
-                    value = value.lower() in ("true", "1", "yes", "on")
-                value = bool(value)
-            elif self.kind is str:
-                value = str(value)
-            elif self.kind is int:
-                if isinstance(value, float) and not value.is_integer():
-                    raise ValueError
-                value = int(value)
-            else:
-                value = float(value)
-        except (TypeError, ValueError):
+            value = self.parse(value)
+        except (TypeError, ValueError, OverflowError):
             raise SceneError(f"{name} = {value!r} is not a valid {self.kind.__name__}; allowed: {self.allowed()}")
         if self.choices and value not in self.choices:
             raise SceneError(f"{name} = {value!r} is not allowed; allowed: {self.allowed()}")
-        if self.kind in (int, float):
-            ok_lo = value > self.low if self.open_low else value >= self.low
-            ok_hi = value < self.high if self.open_high else value <= self.high
-            if not (np.isfinite(value) and ok_lo and ok_hi):
-                raise SceneError(f"{name} = {value!r} is outside the allowed range {self.allowed()}")
+        reason = options.value_problem(self.kind, value, self.low, self.high, self.open_low, self.open_high,
+                                       self.choices)
+        if reason is not None:
+            raise SceneError(f"{name} = {value!r} is outside the allowed range {self.allowed()}{reason}")
         return value
 
 
-#: Solver controls every scene accepts (defaults may be overridden per scene)
-COMMON_FIELDS = {
-    "method": Field("fe", str, choices=("fe", "rk", "coupled"), help="discretisation"),
-    "t_end": Field(None, float, 0.0, np.inf, open_low=True, unit="s", help="end time (scene default if unset)"),
-    "dt_safety": Field(0.9, float, 0.0, 1.5, open_low=True, help="factor on the stable time step"),
-    "dt_fixed": Field(None, float, 0.0, np.inf, open_low=True, unit="s", help="impose a time step"),
-    "hourglass": Field(0.1, float, 0.0, 0.5, help="viscous hourglass coefficient qh (0 = off)"),
-    "bulk_quadratic": Field(1.5, float, 0.0, 10.0, help="quadratic bulk viscosity"),
-    "bulk_linear": Field(0.06, float, 0.0, 1.0, help="linear bulk viscosity"),
-    "check_corners": Field(True, bool, help="stop when a corner Jacobian turns non-positive"),
-    "threads": Field(1, int, 1, 256, help="numba threads for the point loops"),
-    "energy_error_limit": Field(0.2, float, 0.0, np.inf, open_low=True, help="stop above this energy error"),
-    "history_interval": Field(None, float, 0.0, np.inf, unit="s", help="history output interval"),
-    "field_interval": Field(None, float, 0.0, np.inf, unit="s", help="XDMF field output interval"),
-    "checkpoint_interval": Field(None, float, 0.0, np.inf, open_low=True, unit="s", help="checkpoint interval"),
-    "progress_interval": Field(5.0, float, 0.0, np.inf, unit="s (wall)", help="progress line interval; 0 = silent"),
-    "rk_support": Field(1.01, float, 1.0, 3.0, help="normalised RK support s"),
-    "rk_integration": Field("gauss", str, choices=("gauss", "vci"),
-                            help="RK quadrature: paper's 1-point Gauss, or variationally consistent"),
-    "trigger_variable": Field("delta", str, help="coupled: history variable that triggers conversion"),
-    "trigger_threshold": Field(1.995, float, help="coupled: conversion when the variable reaches this"),
-    "blend_inner": Field(1.0, float, 0.0, 100.0, help="coupled: d1 as a multiple of the largest support"),
-    "blend_outer": Field(2.0, float, 0.0, 100.0, help="coupled: d2 as a multiple of the largest support"),
-    "max_steps": Field(50_000_000, int, 1, np.inf, help="hard cap on steps"),
-}
+#: Solver controls every scene accepts (defaults may be overridden per scene), generated from the
+#: declarations in :mod:`fecrk.options` (``t_end`` None: the scene's own end time)
+COMMON_FIELDS = {o.name: Field.from_option(o) for o in options.declarations(scene=True)}
 
 
 class Scene:
@@ -116,8 +108,7 @@ class Scene:
     def all_fields(cls) -> dict:
         out = dict(COMMON_FIELDS)
         for key, value in cls.overrides.items():
-            f = out[key]
-            out[key] = Field(value, f.kind, f.low, f.high, f.open_low, f.open_high, f.choices, f.unit, f.help)
+            out[key] = replace(out[key], default=value)
         out.update(cls.fields)
         return out
 
@@ -131,6 +122,8 @@ class Scene:
         config = {}
         for name, f in fields.items():
             config[name] = f.convert(name, values.get(name, f.default))
+        for message in options.cross_problems({k: config[k] for k in COMMON_FIELDS}):
+            raise SceneError(message)
         cls.check(config)
         return config
 
@@ -141,19 +134,12 @@ class Scene:
     def __init__(self, config: dict):
         self.config = config
 
-    def solver_options(self, t_end: float, output_dir: str = None):
-        from fecrk.solver import SolverOptions
-        c = self.config
-        hist = c["history_interval"]
-        return SolverOptions(
-            t_end=c["t_end"] or t_end, method=c["method"], dt_safety=c["dt_safety"], dt_fixed=c["dt_fixed"],
-            hourglass=c["hourglass"], bulk_quadratic=c["bulk_quadratic"], bulk_linear=c["bulk_linear"],
-            check_corners=c["check_corners"], threads=c["threads"], energy_error_limit=c["energy_error_limit"],
-            output_dir=output_dir, history_interval=hist, field_interval=c["field_interval"],
-            checkpoint_interval=c["checkpoint_interval"], progress_interval=c["progress_interval"] or None,
-            rk_support=c["rk_support"], max_steps=c["max_steps"], rk_integration=c["rk_integration"],
-            trigger_variable=c["trigger_variable"],
-            trigger_threshold=c["trigger_threshold"], blend_inner=c["blend_inner"], blend_outer=c["blend_outer"])
+    def solver_options(self, t_end: float, output_dir: str = None) -> options.SolverOptions:
+        """:class:`SolverOptions` from the common fields of the config; ``t_end`` if the config has none."""
+        values = {name: self.config[name] for name in COMMON_FIELDS}
+        if values["t_end"] is None:
+            values["t_end"] = t_end
+        return options.SolverOptions(output_dir=output_dir, **values)
 
     def build(self, comm, output_dir: str = None):
         """Return (model, options, probes)."""
