@@ -19,19 +19,26 @@ def _parse_sets(pairs):
     return values
 
 
+def _field_line(key, default, allowed, unit, text) -> str:
+    return f"    {key:22s} default {default!s:12s} allowed {allowed:28s} unit {unit or '-':10s} {text}"
+
+
 def cmd_list(args) -> int:
-    from fecrk.scenes import COMMON_FIELDS, SCENES
+    from fecrk.options import REQUIRED, declarations
+    from fecrk.scenes import SCENES
     for name, cls in SCENES.items():
         print(f"{name:16s} {cls.summary}")
         if args.verbose:
             for key, f in cls.fields.items():
                 default = "derived" if f.default is None else f.default
-                print(f"    {key:22s} default {default!s:12s} allowed {f.allowed():28s} {f.help}")
+                print(_field_line(key, default, f.allowed(unit=False), f.unit, f.help))
+            if cls.overrides:
+                print("    common-field defaults: " + ", ".join(f"{k} = {v}" for k, v in cls.overrides.items()))
     if args.verbose:
-        print("\ncommon fields (every scene):")
-        for key, f in COMMON_FIELDS.items():
-            default = "derived" if f.default is None else f.default
-            print(f"    {key:22s} default {default!s:12s} allowed {f.allowed():28s} {f.help}")
+        print("\ncommon fields (every scene; declared in fecrk.options):")
+        for o in declarations(scene=True):
+            default = "scene" if o.default is REQUIRED else o.default
+            print(_field_line(o.name, default, o.allowed(unit=False), o.unit, o.help))
     return 0
 
 
