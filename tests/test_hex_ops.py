@@ -132,3 +132,24 @@ def test_walsh_inverse_is_the_transpose_of_the_forward_transform():
     assert abs(F @ A - f @ x) < 1e-12 * np.abs(F).sum() * np.abs(x).sum()
     # and the inverse of the forward transform is 8 x identity (Lambda_k orthogonal with norm 8)
     assert np.allclose(np.array(hex_ops.walsh_inverse_s(*A)), 8.0 * x, rtol=0, atol=1e-12)
+
+
+def test_det_inv_mat_mul_and_piola_match_numpy():
+    """The 3x3 operators of the RK kernels (hex_ops.det_inv_t, mat_mul_t, piola_t) against numpy."""
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        F = np.eye(3) + 0.4 * rng.standard_normal((3, 3))
+        F *= np.sign(np.linalg.det(F))
+        det, Finv = hex_ops.det_inv_t(*F.ravel())
+        assert det == pytest.approx(np.linalg.det(F), rel=1e-13)
+        inv = np.linalg.inv(F)
+        np.testing.assert_allclose(np.reshape(Finv, (3, 3)), inv, rtol=0, atol=1e-13 * np.abs(inv).max())
+        S = rng.standard_normal((3, 3))
+        np.testing.assert_allclose(np.reshape(hex_ops.mat_mul_t(tuple(S.ravel()), Finv), (3, 3)), S @ inv,
+                                   rtol=0, atol=1e-13 * np.abs(S @ inv).max())
+        T = rng.standard_normal((3, 3))
+        T = T + T.T
+        P = hex_ops.piola_t(T[0, 0], T[1, 1], T[2, 2], T[0, 1], T[1, 2], T[2, 0], Finv)
+        np.testing.assert_allclose(np.reshape(P, (3, 3)), T @ inv.T, rtol=0, atol=1e-13 * np.abs(T @ inv.T).max())
+    det, Finv = hex_ops.det_inv_t(*(-np.eye(3)).ravel())
+    assert det == -1.0 and all(a == 0.0 for a in Finv)      # inverted: zeros, the caller flags the point

@@ -183,16 +183,8 @@ def linear_motion(x_mid, A, c, dt):
 # Small dense helpers
 # --------------------------------------------------------------------------------------------------
 
-def test_det_inv3_and_max_eigenvalue_match_numpy():
+def test_max_eigenvalue_matches_numpy():
     rng = np.random.default_rng(0)
-    F = np.eye(3) + 0.4 * rng.standard_normal((3, 3))
-    F *= np.sign(np.linalg.det(F))
-    Finv = np.empty((3, 3))
-    det = hex_rk.det_inv3(F, Finv)
-    assert det == pytest.approx(np.linalg.det(F), rel=1e-14)
-    np.testing.assert_allclose(Finv, np.linalg.inv(F), rtol=0, atol=1e-13 * np.abs(np.linalg.inv(F)).max())
-    Fbad = -np.eye(3)
-    assert hex_rk.det_inv3(Fbad, Finv) == -1.0
     for _ in range(20):
         B = rng.standard_normal((3, 3))
         S = B @ B.T
@@ -288,7 +280,7 @@ def test_loop_step_is_the_exact_minimum_over_points():
         for p in points:
             st = tuple(a.copy() for a in state)
             out = hex_rk.rk_point(p, p, (cells, x, v), tables, st, make_materials(nc), ctrl,
-                               hex_rk.make_rk_scratch(0), np.zeros_like(X))
+                               hex_rk.make_rk_scratch(), np.zeros_like(X))
             singles.append(out[3])
         st = tuple(a.copy() for a in state)
         out = hex_rk.rk_forces_serial(points, points, (cells, x, v), tables, st, make_materials(nc), ctrl,
@@ -378,7 +370,7 @@ def test_patch_linear_velocity_gives_exact_gradient(support, R):
     geometry = (cells, x, v)
     state = make_state(nc)
     mats = make_materials(nc)
-    scratch = hex_rk.make_rk_scratch(int(np.diff(tables[0]).max()))
+    scratch = hex_rk.make_rk_scratch()
     force = np.zeros_like(X)
     worst = 0.0
     for k, p in enumerate(points):
@@ -435,7 +427,7 @@ def fe_and_rk(X, cells, x, v, dt, stress0, support=1.01, hourglass=0.1, bq=1.5, 
     geometry = (cells, x, v)
     st_fe, st_rk = make_state(nc, stress0, tables[4]), make_state(nc, stress0)
     mats = make_materials(nc)
-    scratch_rk = hex_rk.make_rk_scratch(int(np.diff(tables[0]).max()))
+    scratch_rk = hex_rk.make_rk_scratch()
     fl = np.empty((8, 3))
     lam, mu = MAT.lame
     res = []
@@ -545,7 +537,7 @@ def test_rigid_rotation_gives_zero_strain_and_rotates_prestress(support, R):
     x_new = x_old @ Q.T
     v = (x_new - x_old) / dt
     state = make_state(nc, SIGMA0)
-    scratch = hex_rk.make_rk_scratch(int(np.diff(tables[0]).max()))
+    scratch = hex_rk.make_rk_scratch()
     force = np.zeros_like(X)
     expected = voigt(Q @ tensor(SIGMA0) @ Q.T)
     err = 0.0
@@ -568,7 +560,7 @@ def test_hourglass_mode_is_resisted_and_linear_field_is_not():
     p = 21  # an interior cell
     points = np.array([p])
     tables = point_tables(X, cells, points, 1.6)
-    scratch = hex_rk.make_rk_scratch(int(np.diff(tables[0]).max()))
+    scratch = hex_rk.make_rk_scratch()
     dt = 1e-6
     gamma_base = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0])  # xi*eta*zeta mode
     v = np.zeros_like(X)
@@ -811,7 +803,7 @@ def test_kernel_matches_numpy_reference_on_distorted_cell(R):
     x = x_mid + 0.5 * dt * v
     hg, bq, bl = 0.1, 1.5, 0.06
     state = make_state(nc, SIGMA0)
-    scratch = hex_rk.make_rk_scratch(int(np.diff(tables[0]).max()))
+    scratch = hex_rk.make_rk_scratch()
     force = np.zeros_like(X)
     out = hex_rk.rk_point(p, 0, (cells, x, v), tables, state, make_materials(nc), controls(dt, hg, bq, bl),
                        scratch, force)

@@ -19,10 +19,11 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fecrk.elements.hex_ops import (_dot_t, _face_area2, cbrt_s, cross_t, distortion_row_t, inverse_butterfly_t,
-                      min_corner_jacobian_t, velocity_gradient_i, volume_derivatives_i, walsh_forward_t)
+from fecrk.elements.hex_ops import (cbrt_s, inverse_butterfly_t, jacobian_surely_positive_i, max_face_area_i,
+                                    min_corner_jacobian_t, velocity_gradient_i, volume_derivatives_i, walsh_forward_t)
 from fecrk.contributors import ForceContributor
 from fecrk.materials.base import KIND_ELASTIC
+from fecrk.materials.elastic import P_LAMBDA, P_MU
 from fecrk.materials.dispatch import material_update
 from fecrk.state import PointState
 
@@ -134,11 +135,6 @@ def _mid_t(a, h, b):
 
 
 @numba.njit(cache=True)
-def _fmax(a, b):
-    return a if a > b else b
-
-
-@numba.njit(cache=True)
 def _gather_nodes(points, k0, nb, cells, x, v, w):
     """Scalar gather of the x and v of the cells of points[k0:k0+nb] into rows _X and _V."""
     step = numba.uint64(BATCH)
@@ -174,8 +170,8 @@ def _gather(points, k0, nb, cells, x, v, stress, wave_modulus, volume0, memory, 
         w[_MOD * BATCH + c] = wave_modulus[p]
         w[_KFAIL * BATCH + c] = 0.0
         if kinds[part] == KIND_ELASTIC:
-            w[_LAM * BATCH + c] = params[part, 0]
-            w[_MU * BATCH + c] = params[part, 1]
+            w[_LAM * BATCH + c] = params[part, P_LAMBDA]
+            w[_MU * BATCH + c] = params[part, P_MU]
         else:
             all_elastic = False
     return all_elastic
@@ -186,6 +182,25 @@ def _walsh_rows(w, c, row):
     """Walsh transform of the 8 nodal 3-vectors of lane ``c`` in rows ``row .. row + 23`` (positions or velocities)."""
     return walsh_forward_t(_ld3(w, row, c), _ld3(w, row + 3, c), _ld3(w, row + 6, c), _ld3(w, row + 9, c),
                            _ld3(w, row + 12, c), _ld3(w, row + 15, c), _ld3(w, row + 18, c), _ld3(w, row + 21, c))
+
+
+@numba.njit(cache=True, inline="always")
+def stress_work_density(r, s, e):
+    """Trapezoidal stress work per unit volume (J/m^3), ``(r + s) / 2 : e``, of the stresses before (``r``)
+    and after (``s``) the material update and the strain increment ``e`` (Voigt 6-tuples, engineering
+    shear counted twice)."""
+    r0, r1, r2, r3, r4, r5 = r
+    s0, s1, s2, s3, s4, s5 = s
+    e0, e1, e2, e3, e4, e5 = e
+    return 0.5 * ((r0 + s0) * e0 + (r1 + s1) * e1 + (r2 + s2) * e2
+                  + 2.0 * ((r3 + s3) * e3 + (r4 + s4) * e4 + (r5 + s5) * e5))
+
+
+@numba.njit(cache=True, inline="always")
+def bulk_pressure(rho_mid, elem_length, wave_speed, tr_d, bulk_quadratic, bulk_linear):
+    """Artificial bulk-viscosity pressure (Pa) of a compressing point (``tr_d < 0``; LS-DYNA's form):
+    ``rho l (C0 l tr_d^2 - C1 c tr_d)``; the caller uses it only when ``tr_d < 0``."""
+    return rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * wave_speed * tr_d)
 
 
 @numba.njit(cache=True, inline="always")
@@ -210,12 +225,11 @@ def work_and_bulk_viscosity(w, c, dt, bulk_quadratic, bulk_linear):
     e3, e4, e5 = _ld3(w, _E + 3, c)
     vol_mid = _get(w, _VMID, c)
     elem_length = _get(w, _LEN, c)
-    de = 0.5 * ((r0 + s0) * e0 + (r1 + s1) * e1 + (r2 + s2) * e2
-                + 2.0 * ((r3 + s3) * e3 + (r4 + s4) * e4 + (r5 + s5) * e5))
+    de = stress_work_density((r0, r1, r2, r3, r4, r5), (s0, s1, s2, s3, s4, s5), (e0, e1, e2, e3, e4, e5))
     tr_d = (e0 + e1 + e2) / dt_divisor
     rho_mid = rho * v0 / vol_mid if v0 > 0.0 else rho      # current density (v0 = 0 before the first call)
     cq = np.sqrt(modulus / rho)
-    q_comp = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d - bulk_linear * cq * tr_d)
+    q_comp = bulk_pressure(rho_mid, elem_length, cq, tr_d, bulk_quadratic, bulk_linear)
     q = q_comp if tr_d < 0.0 else 0.0
     q_old = _get(w, _MEM + 12, c)
     _set(w, _MEM + 12, c, q if strained else q_old)
@@ -230,10 +244,10 @@ def strain_and_rotation(w, c, L, dt, vol_mid):
     L00, L01, L02, L10, L11, L12, L20, L21, L22 = L
     _st3(w, _E, c, L00 * dt, L11 * dt, L22 * dt)
     _st3(w, _E + 3, c, 0.5 * (L01 + L10) * dt, 0.5 * (L12 + L21) * dt, 0.5 * (L20 + L02) * dt)
-    q = _cayley_t(0.5 * (L21 - L12) * dt, 0.5 * (L02 - L20) * dt, 0.5 * (L10 - L01) * dt)
     s00, s11, s22 = _ld3(w, _S, c)
     s01, s12, s20 = _ld3(w, _S + 3, c)
-    r = _t_times_qt_t(_q_times_s_t(q, s00, s11, s22, s01, s12, s20), q)
+    r = rotate_stress_t(s00, s11, s22, s01, s12, s20, 0.5 * (L21 - L12) * dt, 0.5 * (L02 - L20) * dt,
+                        0.5 * (L10 - L01) * dt)
     _st3(w, _S, c, r[0], r[1], r[2])
     _st3(w, _S + 3, c, r[3], r[4], r[5])
     _st3(w, _SR, c, r[0], r[1], r[2])
@@ -324,12 +338,7 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
         q, tr_d, d_int, d_bv = work_and_bulk_viscosity(w, c, dt, bulk_quadratic, bulk_linear)
         # end-of-step dV/dA and the exact volume
         G1, G2, G3, G4, G5, G6, vol = volume_derivatives_i(A1, A2, A3, A4, A5, A6)
-        # fecrk.elements.hex_ops.jacobian_surely_positive_t, written out
-        r23 = cross_t(A2, A3)
-        bound = (distortion_row_t(r23, A4, A5, A6, A7) + distortion_row_t(cross_t(A3, A1), A4, A5, A6, A7)
-                 + distortion_row_t(cross_t(A1, A2), A4, A5, A6, A7))
-        triple = _dot_t(A1, r23)
-        _set(w, _CERT, c, 1.0 if (triple > 0.0 and bound < triple * triple) else 0.0)
+        _set(w, _CERT, c, 1.0 if jacobian_surely_positive_i(A1, A2, A3, A4, A5, A6, A7) else 0.0)
         c_wave = np.sqrt(modulus / rho)
         # F_k = M G_k (+ a_h q_k for k >= 4), M = sigma - qI - h sum q_k (x) A_k
         m00 = s0 - q
@@ -344,11 +353,8 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
         power, dt_hg = _hourglass_nodal(w, c, (A1, A2, A3, A4, A5, A6, A7), (B1, B2, B3, B4, B5, B6, B7),
                                         (G1, G2, G3, G4, G5, G6), vol, rho, v0, c_wave, hg_coefficient,
                                         (m00, m01, m02, m10, m11, m12, m20, m21, m22))
-        # stable step: L = V / A_max (fecrk.elements.hex_ops.max_face_area_t, written out)
-        a = _fmax(_face_area2(A2, A6, A3, A5, -1.0), _face_area2(A2, A6, A3, A5, 1.0))
-        a = _fmax(a, _fmax(_face_area2(A3, A4, A1, A6, -1.0), _face_area2(A3, A4, A1, A6, 1.0)))
-        a = _fmax(a, _fmax(_face_area2(A1, A5, A2, A4, -1.0), _face_area2(A1, A5, A2, A4, 1.0)))
-        length = vol / (np.sqrt(a) / 16.0)
+        # stable step: L = V / A_max
+        length = vol / max_face_area_i(A1, A2, A3, A4, A5, A6)
         c_dt = c_wave if modulus >= 0.0 else 0.0
         qb = bulk_linear * c_dt + bulk_quadratic * length * abs(tr_d) if tr_d < 0.0 else 0.0
         dt_p = length / (qb + np.sqrt(qb * qb + c_dt * c_dt))
@@ -636,7 +642,7 @@ def _hourglass_rate(Ak, Bk, L0, L1, L2):
             Bk[2] - (L2[0] * Ak[0] + L2[1] * Ak[1] + L2[2] * Ak[2]))
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _cayley_t(w23, w31, w12):
     """Q = (I - A)^-1 (I + A), A = skew(W dt)/2, as a 9-tuple (row major), from the spin increment."""
     ax = 0.5 * w23
@@ -648,7 +654,7 @@ def _cayley_t(w23, w31, w12):
             k * (-ay + ax * az), k * (ax + ay * az), 1.0 + k * (-(ax * ax + ay * ay)))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _q_times_s_t(q, s00, s11, s22, s01, s12, s20):
     """T = Q S for a symmetric S given in Voigt order (9-tuple, row major)."""
     return (q[0] * s00 + q[1] * s01 + q[2] * s20, q[0] * s01 + q[1] * s11 + q[2] * s12,
@@ -659,7 +665,7 @@ def _q_times_s_t(q, s00, s11, s22, s01, s12, s20):
             q[6] * s20 + q[7] * s12 + q[8] * s22)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _t_times_qt_t(t, q):
     """The Voigt components of T Q^T (symmetric when T = Q S)."""
     return (t[0] * q[0] + t[1] * q[1] + t[2] * q[2],
@@ -670,41 +676,12 @@ def _t_times_qt_t(t, q):
             t[6] * q[0] + t[7] * q[1] + t[8] * q[2])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def rotate_stress_t(s00, s11, s22, s01, s12, s20, w23, w31, w12):
-    """Scalar :func:`rotate_stress`: returns the rotated Voigt stress as a 6-tuple.
-
-    The same arithmetic as the three helpers above (which the SIMD batch loops call), in one body:
-    the RK loop is too large for LLVM to inline the helpers into it, and the calls cost it 13 ns.
-    """
-    ax = 0.5 * w23
-    ay = 0.5 * w31
-    az = 0.5 * w12
-    k = 2.0 / (1.0 + ax * ax + ay * ay + az * az)
-    q00 = 1.0 + k * (-(ay * ay + az * az))
-    q11 = 1.0 + k * (-(ax * ax + az * az))
-    q22 = 1.0 + k * (-(ax * ax + ay * ay))
-    q01 = k * (-az + ax * ay)
-    q10 = k * (az + ax * ay)
-    q02 = k * (ay + ax * az)
-    q20 = k * (-ay + ax * az)
-    q12 = k * (-ax + ay * az)
-    q21 = k * (ax + ay * az)
-    t00 = q00 * s00 + q01 * s01 + q02 * s20
-    t01 = q00 * s01 + q01 * s11 + q02 * s12
-    t02 = q00 * s20 + q01 * s12 + q02 * s22
-    t10 = q10 * s00 + q11 * s01 + q12 * s20
-    t11 = q10 * s01 + q11 * s11 + q12 * s12
-    t12 = q10 * s20 + q11 * s12 + q12 * s22
-    t20 = q20 * s00 + q21 * s01 + q22 * s20
-    t21 = q20 * s01 + q21 * s11 + q22 * s12
-    t22 = q20 * s20 + q21 * s12 + q22 * s22
-    return (t00 * q00 + t01 * q01 + t02 * q02,
-            t10 * q10 + t11 * q11 + t12 * q12,
-            t20 * q20 + t21 * q21 + t22 * q22,
-            t00 * q10 + t01 * q11 + t02 * q12,
-            t10 * q20 + t11 * q21 + t12 * q22,
-            t20 * q00 + t21 * q01 + t22 * q02)
+    """Scalar :func:`rotate_stress`: returns the rotated Voigt stress as a 6-tuple (Q S Q^T with the
+    Cayley Q of the spin increment). numba-inlined, so that the RK loop pays no call."""
+    q = _cayley_t(w23, w31, w12)
+    return _t_times_qt_t(_q_times_s_t(q, s00, s11, s22, s01, s12, s20), q)
 
 
 @numba.njit(cache=True)

@@ -265,13 +265,19 @@ def _face_area2(p, q, r, s, sign):
     return c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
 
 
+@numba.njit(cache=True)
+def fmax_s(a, b):
+    """max(a, b) as a select (vectorises; the larger of two non-NaN numbers, as max)."""
+    return a if a > b else b
+
+
 @numba.njit(cache=True, error_model="numpy")
 def max_face_area_t(A1, A2, A3, A4, A5, A6):
     """Largest face area (m^2) from the transforms: face xi = +-1 has area vector
     (A2 +- A6) x (A3 +- A5) / 16, and cyclically (exact projected area of the bilinear face)."""
-    a = max(_face_area2(A2, A6, A3, A5, -1.0), _face_area2(A2, A6, A3, A5, 1.0))
-    a = max(a, max(_face_area2(A3, A4, A1, A6, -1.0), _face_area2(A3, A4, A1, A6, 1.0)))
-    a = max(a, max(_face_area2(A1, A5, A2, A4, -1.0), _face_area2(A1, A5, A2, A4, 1.0)))
+    a = fmax_s(_face_area2(A2, A6, A3, A5, -1.0), _face_area2(A2, A6, A3, A5, 1.0))
+    a = fmax_s(a, fmax_s(_face_area2(A3, A4, A1, A6, -1.0), _face_area2(A3, A4, A1, A6, 1.0)))
+    a = fmax_s(a, fmax_s(_face_area2(A1, A5, A2, A4, -1.0), _face_area2(A1, A5, A2, A4, 1.0)))
     return np.sqrt(a) / 16.0
 
 
@@ -314,6 +320,46 @@ def distortion_row_t(r, A4, A5, A6, A7):
     m2 = b4 + b6 + b7
     m3 = b4 + b5 + b7
     return m1 * m1 + m2 * m2 + m3 * m3
+
+
+# The variants the SIMD batch loops call (numba-inlined, see volume_derivatives_i)
+max_face_area_i = numba.njit(cache=True, error_model="numpy", inline="always")(max_face_area_t.py_func)
+jacobian_surely_positive_i = numba.njit(cache=True, error_model="numpy", inline="always")(
+    jacobian_surely_positive_t.py_func)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def det_inv_t(f00, f01, f02, f10, f11, f12, f20, f21, f22):
+    """det F and the adjugate inverse F^-1 (row-major 9-tuple; zeros when det F <= 0, which callers
+    flag). Branch free, so that it vectorises in the SIMD batches; numba-inlined everywhere."""
+    c00 = f11 * f22 - f12 * f21
+    c01 = f12 * f20 - f10 * f22
+    c02 = f10 * f21 - f11 * f20
+    det = f00 * c00 + f01 * c01 + f02 * c02
+    r = 1.0 / det if det > 0.0 else 0.0
+    return (det, (c00 * r, (f02 * f21 - f01 * f22) * r, (f01 * f12 - f02 * f11) * r,
+                  c01 * r, (f00 * f22 - f02 * f20) * r, (f02 * f10 - f00 * f12) * r,
+                  c02 * r, (f01 * f20 - f00 * f21) * r, (f00 * f11 - f01 * f10) * r))
+
+
+@numba.njit(cache=True, inline="always")
+def mat_mul_t(s, a):
+    """S A of two row-major 3x3 9-tuples (the velocity gradient L = S F_mid^-1 of an RK point)."""
+    s00, s01, s02, s10, s11, s12, s20, s21, s22 = s
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
+    return (s00 * a00 + s01 * a10 + s02 * a20, s00 * a01 + s01 * a11 + s02 * a21, s00 * a02 + s01 * a12 + s02 * a22,
+            s10 * a00 + s11 * a10 + s12 * a20, s10 * a01 + s11 * a11 + s12 * a21, s10 * a02 + s11 * a12 + s12 * a22,
+            s20 * a00 + s21 * a10 + s22 * a20, s20 * a01 + s21 * a11 + s22 * a21, s20 * a02 + s21 * a12 + s22 * a22)
+
+
+@numba.njit(cache=True, inline="always")
+def piola_t(sxx, syy, szz, sxy, syz, szx, a):
+    """``P = T F^-T`` (row-major 9-tuple) of a symmetric T (Voigt, already times J V0) and F^-1 = ``a``:
+    the first Piola-Kirchhoff stress times the reference volume, so that ``f_I = P dPsi_I/dX``."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
+    return (sxx * a00 + sxy * a01 + szx * a02, sxx * a10 + sxy * a11 + szx * a12, sxx * a20 + sxy * a21 + szx * a22,
+            sxy * a00 + syy * a01 + syz * a02, sxy * a10 + syy * a11 + syz * a12, sxy * a20 + syy * a21 + syz * a22,
+            szx * a00 + syz * a01 + szz * a02, szx * a10 + syz * a11 + szz * a12, szx * a20 + syz * a21 + szz * a22)
 
 
 @numba.njit(cache=True)

@@ -11,14 +11,14 @@ Per point and step (:func:`rk_point`; the textbook forms, computed as in "The po
 
 1. mid-step kinematics: ``x_mid = x - dt/2 v``, ``F_mid = sum_I x_mid_I (x) dPsi_I/dX`` (Eq. 19),
    ``dPsi_I/dx = dPsi_I/dX . F_mid^-1`` (closed-form 3x3 inverse), ``L = sum_I v_I (x) dPsi_I/dx``;
-   then the arithmetic of :func:`fecrk.elements.hex_fe.stress_point_update` with ``grad_v = L`` and
-   ``vol_mid = J_mid V0``, i.e. exactly the objective (Hughes-Winget) update, material call and bulk
-   viscosity of the FE points;
+   then the FE points' objective (Hughes-Winget) update, material call and bulk viscosity
+   (:func:`fecrk.elements.hex_fe.strain_and_rotation`, :func:`fecrk.elements.hex_fe.work_and_bulk_viscosity`)
+   with ``grad_v = L`` and ``vol_mid = J_mid V0``;
 2. end-of-step ``F``, ``J``, ``dPsi/dx``; ``f_I = (sigma - q I) . dPsi_I/dx  J V0`` (Eq. 22 by one-point
    Gauss quadrature of the reference cell, ``dOmega = J dOmega_0``), scattered into ``force``;
 3. Flanagan-Belytschko viscous hourglass forces on the cell's 8 vertices with the cell's *exact*
    current volume (Section 2.5, "viscous type with exact volume"), as for FE cells;
-4. the point's stable time step (see :func:`rk_length` and below; the loop takes the exact
+4. the point's stable time step (see "Time step" below; the loop takes the exact
    eigenvalue only at points that a cheap bound cannot rule out of setting the minimum);
 5. failure codes: ``J_mid <= 0`` or ``J <= 0`` -> :data:`FAIL_RK_JACOBIAN`, non-finite material
    response -> ``FAIL_MATERIAL``.
@@ -39,7 +39,7 @@ cell-averaged (Flanagan-Belytschko) gradient of the current cell.
 
 Choices the paper leaves open (the "why"s):
 
-* **Time step.** The point's length is ``L_p = 2 / sqrt(n_eff lambda_max(G))`` (:func:`rk_length`),
+* **Time step.** The point's length is ``L_p = 2 / sqrt(n_eff lambda_max(G))``,
   from its current derivatives ``g_I = dPsi_I/dx`` at the end of the step: ``G = sum_I g_I g_I^T``
   and the participation number ``n_eff = (sum_I |g_I|)^2 / sum_I |g_I|^2`` (how many nodes share
   the gradient). ``n_eff lambda_max(G)`` estimates ``max_n (sum_I |g_I . n|)^2``, the squared
@@ -50,7 +50,7 @@ Choices the paper leaves open (the "why"s):
   badly conditioned rows (large gradients) and under compression (through ``F``), and ignores the
   shape of the integration cell, which an RK point is meant to outlive. Measured against the
   largest eigenvalue of the assembled 3D system (FE lumped mass, as the solver uses; regular,
-  anisotropic and distorted grids, s = 1.01 ... 3.0; ``tests/test_forces_rk.py`` keeps a small
+  anisotropic and distorted grids, s = 1.01 ... 3.0; ``tests/test_hex_rk.py`` keeps a small
   version), the true stable step is 0.98-1.39 times ``min_p L_p / c_p`` (FE's ``V/A_max`` gives
   0.97-0.99 on the same regular grids). Simpler rules fail: ``sqrt(1/2 / lambda_max(G))`` (n_eff
   fixed at 8) over-predicts by up to 30% at s = 2.5-3; FE's ``V/A_max / s`` is 1.6-4x too small,
@@ -75,13 +75,15 @@ import types
 import numba
 import numpy as np
 
-from fecrk.elements.hex_ops import cbrt_s, volume_gradients
+from fecrk.elements.hex_ops import cbrt_s, det_inv_t, mat_mul_t, piola_t, volume_gradients
 from fecrk.elements.hex_fe import (FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE, FAIL_VOLUME)  # noqa: F401 (re-exported)
 from fecrk.elements.hex_fe import (_DBV, _DINT, _E, _F, _KFAIL, _LAM, _MEM, _MOD, _MU, _RHO, _S, _V, _VOL, _VOL0, _X, BATCH,
                           SCRATCH_SIZE, _elastic_batch, _get, _ld3, _materials_batch, _set, _st3, _unstrained_rows,
                           hourglass_batch, hourglass_cell_volume, hourglass_forces_batch, hourglass_scatter,
-                          point_time_step, rotate_stress_t, strain_and_rotation, work_and_bulk_viscosity)
+                          bulk_pressure, point_time_step, rotate_stress_t, strain_and_rotation,
+                          stress_work_density, work_and_bulk_viscosity)
 from fecrk.materials.base import KIND_ELASTIC
+from fecrk.materials.elastic import P_LAMBDA, P_MU
 from fecrk.materials.dispatch import material_update
 
 # Rows of the RK work array past the FE batch scratch (rows of BATCH doubles, as in fecrk.elements.hex_fe); the
@@ -110,28 +112,6 @@ FAIL_MESSAGES_RK[FAIL_RK_JACOBIAN] = ("non-positive RK deformation-gradient dete
 # ---------------------------------------------------------------------------------------------------
 # Small dense helpers
 # ---------------------------------------------------------------------------------------------------
-
-@numba.njit(cache=True, inline="always")
-def det_inv3(F, Finv):
-    """det F, and ``Finv = F^-1`` by the adjugate when det F > 0 (Finv untouched otherwise)."""
-    c00 = F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]
-    c01 = F[1, 2] * F[2, 0] - F[1, 0] * F[2, 2]
-    c02 = F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]
-    det = F[0, 0] * c00 + F[0, 1] * c01 + F[0, 2] * c02
-    if not det > 0.0:
-        return det
-    r = 1.0 / det
-    Finv[0, 0] = c00 * r
-    Finv[1, 0] = c01 * r
-    Finv[2, 0] = c02 * r
-    Finv[0, 1] = (F[0, 2] * F[2, 1] - F[0, 1] * F[2, 2]) * r
-    Finv[1, 1] = (F[0, 0] * F[2, 2] - F[0, 2] * F[2, 0]) * r
-    Finv[2, 1] = (F[0, 1] * F[2, 0] - F[0, 0] * F[2, 1]) * r
-    Finv[0, 2] = (F[0, 1] * F[1, 2] - F[0, 2] * F[1, 1]) * r
-    Finv[1, 2] = (F[0, 2] * F[1, 0] - F[0, 0] * F[1, 2]) * r
-    Finv[2, 2] = (F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]) * r
-    return det
-
 
 @numba.njit(cache=True, inline="always")
 def sym3_max_eigenvalue(a00, a11, a22, a01, a12, a02):
@@ -170,7 +150,7 @@ COS_THIRD_SLACK = 1e-7
 @numba.njit(cache=True, inline="always")
 def sym3_max_eigenvalue_upper(a00, a11, a22, a01, a12, a02):
     """An upper bound on :func:`sym3_max_eigenvalue` as computed, above it by at most about 2.3e-7 p
-    (``p = sqrt(tr((A - qI)^2) / 6)``, the eigenvalues' spread; tests/test_forces_rk.py checks both).
+    (``p = sqrt(tr((A - qI)^2) / 6)``, the eigenvalues' spread; tests/test_hex_rk.py checks both).
 
     The same closed form with cos(arccos(r) / 3) replaced by a polynomial plus its error bound: no
     arccos, no cos. Equal to it (the largest diagonal entry) for a diagonal matrix.
@@ -212,36 +192,6 @@ def step_exceeds(length, c, tr_d, bulk_quadratic, bulk_linear, dt_ref):
     return room >= 0.0 and room * room >= dt_ref * dt_ref * (qb * qb + c * c)
 
 
-@numba.njit(cache=True, inline="always")
-def rk_length(g, n):
-    """Time-step length of a point from its current derivatives ``g[:n]`` (m); see module doc.
-
-    ``L = 2 / sqrt(n_eff lambda_max(G))`` with ``G = sum_I g_I g_I^T`` and the participation number
-    ``n_eff = (sum_I |g_I|)^2 / sum_I |g_I|^2``.
-    """
-    a00 = 0.0
-    a11 = 0.0
-    a22 = 0.0
-    a01 = 0.0
-    a12 = 0.0
-    a02 = 0.0
-    l1 = 0.0
-    for m in range(n):
-        g0 = g[m, 0]
-        g1 = g[m, 1]
-        g2 = g[m, 2]
-        a00 += g0 * g0
-        a11 += g1 * g1
-        a22 += g2 * g2
-        a01 += g0 * g1
-        a12 += g1 * g2
-        a02 += g0 * g2
-        l1 += np.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-    lam = sym3_max_eigenvalue(a00, a11, a22, a01, a12, a02)
-    # n_eff * lam = l1^2 * lam / trace(G)
-    return 2.0 * np.sqrt((a00 + a11 + a22) / lam) / l1
-
-
 # ---------------------------------------------------------------------------------------------------
 # The point kernel
 # ---------------------------------------------------------------------------------------------------
@@ -256,32 +206,17 @@ def rk_length(g, n):
 #   nodes) and ``L = sum v_I (x) dPsi_I/dx_mid = S F_mid^-1``: no derivative is mapped at mid-step;
 # * pass 2 scatters ``f_I = P . dPsi_I/dX`` with the first Piola-Kirchhoff stress times the weight,
 #   ``P = J V0 (sigma - qI) F^-T`` (one 3x3 product per point instead of mapping every derivative for
-#   the force), and maps ``g_I = dPsi_I/dX . F^-1`` only for the time-step sums of :func:`rk_length`.
+#   the force), and maps ``g_I = dPsi_I/dX . F^-1`` only for the time-step sums (module doc, "Time step").
 #
 # The hourglass force is the Walsh-transform form of FB's (see :mod:`fecrk.elements.hex_ops`): transforms A, Bv of
 # the cell's vertex positions and velocities, exact volume and G_k = dV/dA_k, the cell's own uniform
 # velocity gradient L_c = sum_k Bv_k (x) G_k / V, hourglass velocities q_k = Bv_k - L_c A_k (k = 4..7)
 # and nodal forces by the inverse transform of F_k = M G_k (+ a_h q_k for k >= 4),
 # M = -(a_h / V) sum_k q_k (x) A_k. All of these are algebraic identities of the textbook forms:
-# results agree with them to round-off (tests/test_forces_rk.py has a plain numpy reference).
+# results agree with them to round-off (tests/test_hex_rk.py has a plain numpy reference).
 # The loop takes BATCH points at a time: rows, stress and Piola forces point by point, then the
 # hourglass forces of the batch's cells in the FE kernel's SIMD force phase with zero stress
 # (:func:`fecrk.elements.hex_fe.hourglass_batch`), then the time step, in point order as before.
-
-
-@numba.njit(cache=True, error_model="numpy")
-def _det_inv_t(f00, f01, f02, f10, f11, f12, f20, f21, f22):
-    """det F and the adjugate inverse F^-1 (row-major 9 floats; zeros when det F <= 0)."""
-    c00 = f11 * f22 - f12 * f21
-    c01 = f12 * f20 - f10 * f22
-    c02 = f10 * f21 - f11 * f20
-    det = f00 * c00 + f01 * c01 + f02 * c02
-    if not det > 0.0:
-        return det, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    r = 1.0 / det
-    return (det, c00 * r, (f02 * f21 - f01 * f22) * r, (f01 * f12 - f02 * f11) * r,
-            c01 * r, (f00 * f22 - f02 * f20) * r, (f02 * f10 - f00 * f12) * r,
-            c02 * r, (f01 * f20 - f00 * f21) * r, (f00 * f11 - f01 * f10) * r)
 
 
 # ---- Row sums of the point-by-point loop -----------------------------------------------------------
@@ -374,7 +309,7 @@ _row_step_sums, _row_step_sums_long = _ordered_and_long(_row_step_sums_py)
 # the common case of the coupled method) runs as the FE cells do: a scalar gather of the row nodes,
 # the arithmetic in two loops LLVM vectorises across points (the rules of fecrk.elements.hex_fe), scalar
 # material calls and scatters. Operation for operation it is the scalar loop's arithmetic, so results
-# are the same bit for bit (tests/test_forces_rk.py compares the two paths).
+# are the same bit for bit (tests/test_hex_rk.py compares the two paths).
 
 @numba.njit(cache=True)
 def _rows8_batch(offsets, rows, jb, nb):
@@ -423,8 +358,8 @@ def _rows8_gather(points, rows, jb, nb, offsets, nodes, dpsi_dX, volume0, x, v, 
         _set(w, _MOD, c, wave_modulus[p])
         _set(w, _KFAIL, c, 0.0)
         if kinds[part] == KIND_ELASTIC:
-            _set(w, _LAM, c, params[part, 0])
-            _set(w, _MU, c, params[part, 1])
+            _set(w, _LAM, c, params[part, P_LAMBDA])
+            _set(w, _MU, c, params[part, P_MU])
         else:
             all_elastic = False
     return all_elastic
@@ -480,39 +415,11 @@ def _rows8_kinematics(w, nb, dt):
         _st3(w, _FF, c, f00, f01, f02)
         _st3(w, _FF + 3, c, f10, f11, f12)
         _st3(w, _FF + 6, c, f20, f21, f22)
-        # F_mid^-1 by the adjugate (_det_inv_t, branch free: zeros when J_mid <= 0, a flagged point)
-        m00 = f00 - half * s00
-        m01 = f01 - half * s01
-        m02 = f02 - half * s02
-        m10 = f10 - half * s10
-        m11 = f11 - half * s11
-        m12 = f12 - half * s12
-        m20 = f20 - half * s20
-        m21 = f21 - half * s21
-        m22 = f22 - half * s22
-        c00 = m11 * m22 - m12 * m21
-        c01 = m12 * m20 - m10 * m22
-        c02 = m10 * m21 - m11 * m20
-        j_mid = m00 * c00 + m01 * c01 + m02 * c02
-        r = 1.0 / j_mid if j_mid > 0.0 else 0.0
-        a00 = c00 * r
-        a01 = (m02 * m21 - m01 * m22) * r
-        a02 = (m01 * m12 - m02 * m11) * r
-        a10 = c01 * r
-        a11 = (m00 * m22 - m02 * m20) * r
-        a12 = (m02 * m10 - m00 * m12) * r
-        a20 = c02 * r
-        a21 = (m01 * m20 - m00 * m21) * r
-        a22 = (m00 * m11 - m01 * m10) * r
-        L00 = s00 * a00 + s01 * a10 + s02 * a20
-        L01 = s00 * a01 + s01 * a11 + s02 * a21
-        L02 = s00 * a02 + s01 * a12 + s02 * a22
-        L10 = s10 * a00 + s11 * a10 + s12 * a20
-        L11 = s10 * a01 + s11 * a11 + s12 * a21
-        L12 = s10 * a02 + s11 * a12 + s12 * a22
-        L20 = s20 * a00 + s21 * a10 + s22 * a20
-        L21 = s20 * a01 + s21 * a11 + s22 * a21
-        L22 = s20 * a02 + s21 * a12 + s22 * a22
+        # F_mid^-1 by the adjugate (branch free: zeros when J_mid <= 0, a flagged point), L = S F_mid^-1
+        j_mid, a = det_inv_t(f00 - half * s00, f01 - half * s01, f02 - half * s02,
+                             f10 - half * s10, f11 - half * s11, f12 - half * s12,
+                             f20 - half * s20, f21 - half * s21, f22 - half * s22)
+        L00, L01, L02, L10, L11, L12, L20, L21, L22 = mat_mul_t(acc[1], a)
         _st3(w, _LG, c, L00, L01, L02)
         _st3(w, _LG + 3, c, L10, L11, L12)
         _st3(w, _LG + 6, c, L20, L21, L22)
@@ -535,40 +442,11 @@ def _rows8_forces(w, nb, dt, bulk_quadratic, bulk_linear):
         f00, f01, f02 = _ld3(w, _FF, c)
         f10, f11, f12 = _ld3(w, _FF + 3, c)
         f20, f21, f22 = _ld3(w, _FF + 6, c)
-        c00 = f11 * f22 - f12 * f21
-        c01 = f12 * f20 - f10 * f22
-        c02 = f10 * f21 - f11 * f20
-        jac = f00 * c00 + f01 * c01 + f02 * c02
-        r = 1.0 / jac if jac > 0.0 else 0.0
-        a00 = c00 * r
-        a01 = (f02 * f21 - f01 * f22) * r
-        a02 = (f01 * f12 - f02 * f11) * r
-        a10 = c01 * r
-        a11 = (f00 * f22 - f02 * f20) * r
-        a12 = (f02 * f10 - f00 * f12) * r
-        a20 = c02 * r
-        a21 = (f01 * f20 - f00 * f21) * r
-        a22 = (f00 * f11 - f01 * f10) * r
+        jac, a = det_inv_t(f00, f01, f02, f10, f11, f12, f20, f21, f22)
         vol = jac * v0
         _set(w, _JAC, c, jac)
         _set(w, _VOL, c, vol)
-        sxx = (s0 - q) * vol
-        syy = (s1 - q) * vol
-        szz = (s2 - q) * vol
-        sxy = s3 * vol
-        syz = s4 * vol
-        szx = s5 * vol
-        P00 = sxx * a00 + sxy * a01 + szx * a02
-        P01 = sxx * a10 + sxy * a11 + szx * a12
-        P02 = sxx * a20 + sxy * a21 + szx * a22
-        P10 = sxy * a00 + syy * a01 + syz * a02
-        P11 = sxy * a10 + syy * a11 + syz * a12
-        P12 = sxy * a20 + syy * a21 + syz * a22
-        P20 = szx * a00 + syz * a01 + szz * a02
-        P21 = szx * a10 + syz * a11 + szz * a12
-        P22 = szx * a20 + syz * a21 + szz * a22
-        P = (P00, P01, P02, P10, P11, P12, P20, P21, P22)
-        a = (a00, a01, a02, a10, a11, a12, a20, a21, a22)
+        P = piola_t((s0 - q) * vol, (s1 - q) * vol, (s2 - q) * vol, s3 * vol, s4 * vol, s5 * vol, a)
         g = _pass2_entry(w, c, 0, P, a, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
         g = _pass2_entry(w, c, 1, P, a, g)
         g = _pass2_entry(w, c, 2, P, a, g)
@@ -684,22 +562,13 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                 tr_d = 0.0
                 if dt > 0.0:
                     # ---- mid-step: F_mid = F - dt/2 S, L = S F_mid^-1, objective stress update
-                    j_mid, a00, a01, a02, a10, a11, a12, a20, a21, a22 = _det_inv_t(
-                        f00 - half * s00, f01 - half * s01, f02 - half * s02,
-                        f10 - half * s10, f11 - half * s11, f12 - half * s12,
-                        f20 - half * s20, f21 - half * s21, f22 - half * s22)
+                    j_mid, a = det_inv_t(f00 - half * s00, f01 - half * s01, f02 - half * s02,
+                                         f10 - half * s10, f11 - half * s11, f12 - half * s12,
+                                         f20 - half * s20, f21 - half * s21, f22 - half * s22)
                     if not j_mid > 0.0:
                         fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
                         break
-                    L00 = s00 * a00 + s01 * a10 + s02 * a20
-                    L01 = s00 * a01 + s01 * a11 + s02 * a21
-                    L02 = s00 * a02 + s01 * a12 + s02 * a22
-                    L10 = s10 * a00 + s11 * a10 + s12 * a20
-                    L11 = s10 * a01 + s11 * a11 + s12 * a21
-                    L12 = s10 * a02 + s11 * a12 + s12 * a22
-                    L20 = s20 * a00 + s21 * a10 + s22 * a20
-                    L21 = s20 * a01 + s21 * a11 + s22 * a21
-                    L22 = s20 * a02 + s21 * a12 + s22 * a22
+                    L00, L01, L02, L10, L11, L12, L20, L21, L22 = mat_mul_t(S, a)
                     grad_v[0, 0] = L00
                     grad_v[0, 1] = L01
                     grad_v[0, 2] = L02
@@ -710,7 +579,7 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                     grad_v[2, 1] = L21
                     grad_v[2, 2] = L22
                     vol_mid = j_mid * v0
-                    # fecrk.elements.hex_fe.stress_point_update, unrolled (as the FE loop does)
+                    # the FE loop's rotation, material call and bulk viscosity, unrolled as there
                     deps[0] = L00 * dt
                     deps[1] = L11 * dt
                     deps[2] = L22 * dt
@@ -734,9 +603,9 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                     e2 = deps[2]
                     t0 = stress[p, 0]
                     t1 = stress[p, 1]
-                    de = 0.5 * ((r0 + t0) * e0 + (r1 + t1) * e1 + (r2 + stress[p, 2]) * e2
-                                + 2.0 * ((r3 + stress[p, 3]) * deps[3] + (r4 + stress[p, 4]) * deps[4]
-                                         + (r5 + stress[p, 5]) * deps[5]))
+                    de = stress_work_density((r0, r1, r2, r3, r4, r5), (t0, t1, stress[p, 2], stress[p, 3],
+                                                                        stress[p, 4], stress[p, 5]),
+                                             (e0, e1, e2, deps[3], deps[4], deps[5]))
                     tr_d = (e0 + e1 + e2) / dt
                     if not (np.isfinite(modulus) and modulus > 0.0 and np.isfinite(t0 + t1)):
                         fail_point, fail_code, n_ok = p, FAIL_MATERIAL, lane
@@ -744,34 +613,20 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                     if tr_d < 0.0:
                         c = np.sqrt(modulus / rho)
                         rho_mid = rho * v0 / vol_mid                     # current density
-                        q = rho_mid * elem_length * (bulk_quadratic * elem_length * tr_d * tr_d
-                                                     - bulk_linear * c * tr_d)
+                        q = bulk_pressure(rho_mid, elem_length, c, tr_d, bulk_quadratic, bulk_linear)
                     d_int = de * vol_mid
                     d_bv = -0.5 * (memory[p, 12] + q) * tr_d * dt * vol_mid     # trapezoidal, as the FE loop
                     memory[p, 12] = q
                 # ---- end of step: J, F^-1 and P = J V0 (sigma - qI) F^-T
-                jac, a00, a01, a02, a10, a11, a12, a20, a21, a22 = _det_inv_t(f00, f01, f02, f10, f11, f12,
-                                                                              f20, f21, f22)
+                jac, Finv = det_inv_t(f00, f01, f02, f10, f11, f12, f20, f21, f22)
                 if not jac > 0.0:
                     fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
                     break
                 vol = jac * v0
                 volume[p] = vol
-                sxx = (stress[p, 0] - q) * vol
-                syy = (stress[p, 1] - q) * vol
-                szz = (stress[p, 2] - q) * vol
-                sxy = stress[p, 3] * vol
-                syz = stress[p, 4] * vol
-                szx = stress[p, 5] * vol
-                P00 = sxx * a00 + sxy * a01 + szx * a02
-                P01 = sxx * a10 + sxy * a11 + szx * a12
-                P02 = sxx * a20 + sxy * a21 + szx * a22
-                P10 = sxy * a00 + syy * a01 + syz * a02
-                P11 = sxy * a10 + syy * a11 + syz * a12
-                P12 = sxy * a20 + syy * a21 + syz * a22
-                P20 = szx * a00 + syz * a01 + szz * a02
-                P21 = szx * a10 + syz * a11 + szz * a12
-                P22 = szx * a20 + syz * a21 + szz * a22
+                P00, P01, P02, P10, P11, P12, P20, P21, P22 = piola_t(
+                    (stress[p, 0] - q) * vol, (stress[p, 1] - q) * vol, (stress[p, 2] - q) * vol,
+                    stress[p, 3] * vol, stress[p, 4] * vol, stress[p, 5] * vol, Finv)
                 # ---- pass 2: scatter f_I = P dPsi_I/dX; time-step sums of g_I = dPsi_I/dX . F^-1
                 for m in range(k0, k1):
                     I = nodes[m]
@@ -781,7 +636,6 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                     force[I, 0] += P00 * d0 + P01 * d1 + P02 * d2
                     force[I, 1] += P10 * d0 + P11 * d1 + P12 * d2
                     force[I, 2] += P20 * d0 + P21 * d1 + P22 * d2
-                Finv = (a00, a01, a02, a10, a11, a12, a20, a21, a22)
                 if k1 - k0 > LONG_ROW:
                     g00, g11, g22, g01, g12, g02, l1 = _row_step_sums_long(dpsi_dX, k0, k1, Finv)
                 else:
@@ -828,7 +682,7 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
             g02 = g_rows[5 * BATCH + lane]
             l1 = g_rows[6 * BATCH + lane]
             tr_d = g_rows[7 * BATCH + lane]
-            # ---- stable time step (rk_length of the end-of-step derivatives). Only the smallest step counts:
+            # ---- stable time step (L_p of the end-of-step derivatives, module doc). Only the smallest step counts:
             # the exact eigenvalue (arccos and cos) is taken only where a lower bound on the point's step
             # (from an upper bound on lambda_max) does not rule it out, so dt_min and dt_point are exactly
             # those of computing it at every point
@@ -849,12 +703,12 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
 
 
 @numba.njit(cache=True)
-def make_rk_scratch(max_row):
+def make_rk_scratch():
     """Scratch for :func:`rk_point` (allocated once per loop/chunk, never per point).
 
     ``(index (2,) int64, work (RK_WORK_SIZE,), grad_v (3, 3), deps (6,))``: after a call, ``grad_v`` holds the
-    point's mid-step velocity gradient and ``deps`` its strain increment. The kernel needs no
-    per-row storage, so ``max_row`` is accepted for compatibility only.
+    point's mid-step velocity gradient and ``deps`` its strain increment (the kernel needs no
+    per-row storage).
     """
     return (np.zeros(2, dtype=np.int64), np.empty(RK_WORK_SIZE), np.empty((3, 3)), np.empty(6))
 
@@ -883,17 +737,6 @@ def rk_point(p, k, geometry, tables, state, materials, controls, scratch, force,
     if out[6] != FAIL_NONE:
         return 0.0, 0.0, 0.0, 0.0, out[6]
     return out[0], out[1], out[2], out[3], FAIL_NONE
-
-
-@numba.njit(cache=True)
-def max_row_length(offsets, rows):
-    """Longest CSR row among ``rows``."""
-    best = 0
-    for r in range(rows.shape[0]):
-        n = offsets[rows[r] + 1] - offsets[rows[r]]
-        if n > best:
-            best = n
-    return best
 
 
 @numba.njit(cache=True)

@@ -7,6 +7,10 @@ import numpy as np
 from fecrk.materials.base import KIND_ELASTIC, Material, require_range
 
 
+#: Parameter row of the elastic kind: Lame's lambda and mu (Pa); kernels' elastic fast paths read these
+P_LAMBDA, P_MU = 0, 1
+
+
 class LinearElastic(Material):
     """Isotropic linear elastic material.
 
@@ -34,8 +38,9 @@ class LinearElastic(Material):
 
     @property
     def params(self) -> np.ndarray:
-        lam, mu = self.lame
-        return np.array([lam, mu], dtype=np.float64)
+        row = np.zeros(2)
+        row[P_LAMBDA], row[P_MU] = self.lame
+        return row
 
     def wave_modulus(self) -> float:
         lam, mu = self.lame
@@ -45,8 +50,8 @@ class LinearElastic(Material):
 @numba.njit(cache=True, fastmath=False)
 def elastic_update(params, stress, history, deps, dt, elem_length):
     """Hooke increment ``dsigma = lam tr(deps) I + 2 mu deps``; returns lam + 2 mu (Pa)."""
-    lam = params[0]
-    mu = params[1]
+    lam = params[P_LAMBDA]
+    mu = params[P_MU]
     tr = deps[0] + deps[1] + deps[2]
     for i in range(3):
         stress[i] += lam * tr + 2.0 * mu * deps[i]
