@@ -24,7 +24,27 @@ from fecrk.scenes import SceneError, get_scene
 from fecrk.scenes.uuc import TRIGGER_DELTA
 
 FC = 39.9e6
-AREA = 0.15 ** 2
+SIDE = 0.15
+AREA = SIDE ** 2
+#: Load level of the stiffness checks, as a fraction of f'c: the single-point K&C uniaxial path first
+#: yields at 0.45 f'c (test_stiffness_level_is_elastic), so the cube is elastic here
+ELASTIC_LEVEL = 0.3
+
+
+def elastic_constants():
+    m = KCCConcrete.from_fc(FC)
+    E, nu = m.youngs_modulus, m.poisson_ratio
+    return E, E * (1 - nu) / ((1 + nu) * (1 - 2 * nu))       # Young's and the P-wave (constrained) modulus
+
+
+def secant_stiffness(out):
+    """Secant axial stiffness of the cube, K L / (E A), at the deflection u* where a homogeneous elastic
+    cube carries ELASTIC_LEVEL f'c A (load interpolated between history rows; the deflection is the
+    prescribed one, exact)."""
+    E, _ = elastic_constants()
+    h = io.read_history(os.path.join(out, "history.csv"))
+    u = ELASTIC_LEVEL * FC / E * SIDE
+    return float(np.interp(u, h["deflection"], h["axial_load"])) * SIDE / (E * AREA * u)
 
 
 def _run(tmp_path_factory, name, **values):
@@ -104,6 +124,23 @@ def test_frictionless_peak_is_fc_times_area(frictionless_run):
     assert s["deflection_at_peak"] == pytest.approx(point["strain_at_peak"] * 0.15, rel=0.1)
 
 
+def test_stiffness_level_is_elastic():
+    """The single-point K&C uniaxial path stays elastic (lambda = 0) up to ELASTIC_LEVEL f'c (it first
+    yields at 0.45 f'c)."""
+    p = run_path(KCCConcrete.from_fc(FC), "uuc", max_strain=0.006, steps=1200)
+    first = int(np.argmax(p["stress_difference"] > ELASTIC_LEVEL * FC))    # loading rows up to the level
+    assert first > 10 and np.all(p["lambda"][: first + 1] == 0.0)
+    assert np.any(p["lambda"] > 0.0)
+
+
+def test_frictionless_elastic_stiffness_is_EA_over_L(frictionless_run):
+    """Homogeneous uniaxial stress: load = E A u / L exactly, on any mesh; what is left is the
+    inertia of the 0.25 m/s push (measured K L / (E A) = 1.0024 at 8 cells)."""
+    _, out = frictionless_run
+    k = secant_stiffness(out)
+    assert abs(k - 1.0) < 0.01, k
+
+
 def test_frictionless_softening_and_damage(frictionless_run):
     s, _ = frictionless_run
     assert s["final_deflection_over_peak"] >= 2.5
@@ -117,8 +154,6 @@ def test_frictionless_softening_and_damage(frictionless_run):
 def test_fixed_ends_peak_and_softening(fixed_run):
     s, out = fixed_run
     assert s["status"] == "completed" and s["energy_error"] < 0.01
-    # platen restraint confines the ends: above f'c A, by the amount the K&C surfaces give at 8 cells
-    assert 1.2 < s["peak_ratio"] < 1.45, s["peak_ratio"]
     assert s["final_deflection_over_peak"] >= 2.5
     assert s["post_peak_ratio_at_2x"] < 0.7
     # quasi-static: top and base carry the same load, little kinetic energy after the ramp
@@ -126,6 +161,31 @@ def test_fixed_ends_peak_and_softening(fixed_run):
     assert s["kinetic_to_internal_max"] < 0.02
     assert s["bulk_viscosity_to_internal"] < 1e-3
     assert s["hourglass_to_internal"] < 0.1
+
+
+def test_fixed_ends_confine_the_cube(fixed_run, frictionless_run):
+    """Fixed ends only add constraints to the frictionless problem (the lateral motion of both faces).
+
+    Elastic range, energy theorems (they hold for the discrete quasi-static problem too): the stiffness
+    is at least the frictionless one, E A / L (the minimum of the energy over a smaller set of
+    admissible displacements is larger), and at most M A / L, M the constrained modulus (the uniaxial-
+    strain field u_z = u z / L is admissible for fixed ends, and its energy bounds the minimum). Both
+    runs carry the same push inertia, so they are compared with each other at the same deflection.
+
+    Peak: the homogeneous uniaxial stress state at f'c is statically admissible for both problems, so by
+    the lower-bound theorem of limit analysis the fixed-end collapse load is at least the frictionless
+    one (exact for an associated perfectly plastic material; K&C is neither, so this is the physical
+    expectation the test checks, not a proof). Measured at 8 cells: K 1.0260 vs 1.0024 E A / L
+    (M / E = 1.098), peak 1.375 vs 1.020 f'c A.
+    """
+    s_fix, out_fix = fixed_run
+    s_fr, out_fr = frictionless_run
+    E, M = elastic_constants()
+    k_fix, k_fr = secant_stiffness(out_fix), secant_stiffness(out_fr)
+    print(f"\nuuc 8 cells: K L / (E A) fixed {k_fix:.4f}, frictionless {k_fr:.4f}, bound M / E {M / E:.4f}; "
+          f"peak / (f'c A) fixed {s_fix['peak_ratio']:.4f}, frictionless {s_fr['peak_ratio']:.4f}")
+    assert k_fr < k_fix < M / E
+    assert s_fix["peak_ratio"] > s_fr["peak_ratio"]
 
 
 def test_fixed_ends_damage_at_and_past_peak(fixed_run):
@@ -193,7 +253,6 @@ def test_coupled_peak_is_the_fe_peak(coupled_run, fixed_run):
 def test_coupled_softening_past_the_peak(coupled_run):
     _, s, out = coupled_run
     assert s["energy_error"] < 0.01
-    assert 1.2 < s["peak_ratio"] < 1.45, s["peak_ratio"]
     assert s["final_deflection_over_peak"] >= 2.5
     assert s["post_peak_ratio_at_2x"] < 0.7
     h = io.read_history(os.path.join(out, "history.csv"))
@@ -283,12 +342,35 @@ def test_fe_run_has_no_conversion_outputs(fixed_run):
 
 
 # ---- mesh and loading-rate studies (fast at these sizes) -----------------------------------------
-def test_fixed_end_peak_converges_with_the_mesh(fixed_run, tmp_path_factory):
-    s8, _ = fixed_run
-    s16, _ = _run(tmp_path_factory, "uuc_16", cells=16, method="fe")
-    assert s16["status"] == "completed"
-    assert 1.2 < s16["peak_ratio"] < s8["peak_ratio"]
-    assert abs(s16["peak_ratio"] - s8["peak_ratio"]) < 0.1
+def test_mesh_study_fixed_and_frictionless_ends(fixed_run, frictionless_run, tmp_path_factory):
+    """4, 8 and 16 cells per side.
+
+    Fixed ends: the elastic stiffness converges at an observed order near 2 (measured 1.87; 1.80 from
+    8-16-32), the Richardson limit inside the elastic bounds of test_fixed_ends_confine_the_cube. The
+    fixed-end peak does not converge at these meshes (1.512, 1.375, 1.324 and 1.268 f'c A at 32 cells:
+    differences 0.137, 0.051, 0.056): the edge where the fixed face meets the free face is a stress
+    singularity and the material softens, so no rate is asserted for it, only that it stays above the
+    frictionless peak on every mesh.
+    Frictionless ends: the stress is homogeneous (up to the push inertia), which the one-point
+    hexahedra represent exactly, so the peak barely depends on the mesh (measured 1.0180 and 1.0203).
+    """
+    s8, out8 = fixed_run
+    s4, out4 = _run(tmp_path_factory, "uuc_4", cells=4, method="fe")
+    s16, out16 = _run(tmp_path_factory, "uuc_16", cells=16, method="fe")
+    f8, fout8 = frictionless_run
+    f4, _ = _run(tmp_path_factory, "uuc_frictionless_4", cells=4, ends="frictionless", method="fe")
+    assert s4["status"] == s16["status"] == f4["status"] == "completed"
+    k4, k8, k16 = (secant_stiffness(o) for o in (out4, out8, out16))
+    order = np.log2((k4 - k8) / (k8 - k16))
+    k_limit = k16 + (k16 - k8) / (2.0 ** order - 1.0)
+    E, M = elastic_constants()
+    peaks = [s["peak_ratio"] for s in (s4, s8, s16)]
+    print(f"\nuuc fixed ends, 4/8/16 cells: K L / (E A) {k4:.6f} {k8:.6f} {k16:.6f}, order {order:.2f}, "
+          f"limit {k_limit:.6f}; peak / (f'c A) {[round(p, 4) for p in peaks]}; frictionless {f4['peak_ratio']:.4f} {f8['peak_ratio']:.4f}")
+    assert k4 > k8 > k16 and order > 1.5, (k4, k8, k16, order)
+    assert secant_stiffness(fout8) < k_limit < M / E
+    assert all(p > f8["peak_ratio"] for p in peaks), peaks
+    assert abs(f4["peak_ratio"] - f8["peak_ratio"]) < 0.005
 
 
 def test_slower_push_is_closer_to_static(frictionless_run, tmp_path_factory):
@@ -299,34 +381,36 @@ def test_slower_push_is_closer_to_static(frictionless_run, tmp_path_factory):
     assert abs(s_slow["peak_ratio"] - 1.0) < abs(s_fast["peak_ratio"] - 1.0)
 
 
-# ---- benchmark smoke test (timings themselves are not asserted: machine dependent) -----------------
-def test_bench_kcc_smoke(monkeypatch):
+# ---- benchmarks: they run, on the problem they say (timings are not asserted: machine dependent) -----
+def test_bench_kcc_runs_the_whole_cube_past_the_peak():
     from fecrk.bench.kcc import bench_kcc
-    from fecrk.scenes.uuc import UUC
-    # bench_kcc times the FE force cycle (and an elastic copy of the model, which has no delta to
-    # trigger on): it needs the uuc scene's former default method fe until it sets method = "fe"
-    monkeypatch.setitem(UUC.overrides, "method", "fe")
     r = bench_kcc(cells=6, steps=3, n_points=3000, rounds=2)
-    for key in ("kcc_ns_per_point_update", "fe_kcc_ns_per_element_cycle", "elastic_ns_per_element_cycle", "ratio",
-                "ratio_median_of_rounds"):
-        assert np.isfinite(r[key]) and r[key] > 0, key
-    assert r["cells"] == 6 ** 3
-    assert r["ratio"] == pytest.approx(r["fe_kcc_ns_per_element_cycle"] / r["elastic_ns_per_element_cycle"])
-    assert r["population"]["elastic"] + r["population"]["hardening"] + r["population"]["softening"] == \
-        pytest.approx(1.0)
+    assert r["cells"] == 6 ** 3                 # the whole cube (symmetry none), not the scene's quarter
+    assert r["steps"] == 3 and len(r["fe_kcc_runs"]) == len(r["elastic_runs"]) == 2
+    assert all(np.isfinite(x) and x > 0 for x in r["fe_kcc_runs"] + r["elastic_runs"])
+    # the preload's nominal strain is past the single-point strain at peak (0.00245), so part of the
+    # cube is on the softening branch (measured at 6 cells: 44 % softening, 56 % hardening, none elastic)
+    point = summarize(run_path(KCCConcrete.from_fc(FC), "uuc", max_strain=0.006, steps=1200))
+    assert r["preload"]["strain"] > point["strain_at_peak"]
+    pop = r["population"]
+    assert pop["softening"] > 0.0
+    assert pop["elastic"] + pop["hardening"] + pop["softening"] == pytest.approx(1.0, abs=1e-12)  # no NaN state
 
 
-def test_bench_coupled_smoke():
-    """bench coupled: the overhead is the ratio of the best wall times; one ratio per timed round."""
+def test_bench_coupled_times_the_scene_runs(fixed_run, coupled_run):
+    """bench coupled times the uuc scene with method fe and coupled: its runs are the module's own
+    (same steps, conversions and peaks, to round-off), on the quarter model of 8 cells per side."""
     from fecrk.bench.coupled import bench_coupled
-    r = bench_coupled(cells=8, repeat=2)
-    assert r["overhead"] == pytest.approx(r["coupled_wall_s"] / r["fe_wall_s"] - 1.0)
-    assert len(r["overhead_per_round"]) == 2
-    assert min(r["overhead_per_round"]) <= r["overhead_median_of_rounds"] <= max(r["overhead_per_round"])
-    assert r["cells"] == 8 * 4 * 4                      # quarter model of the cube, 8 cells per side
-    assert r["points_converted"] > 0 and r["rk_points_final"] > 0
-    assert r["peak_ratio_coupled"] == r["peak_ratio_fe"]  # damage converts points only after the peak
-    assert r["fe_kernel_ns_per_point"] > 0 and r["rk_kernel_ns_per_point"] > 0
+    r = bench_coupled(cells=8, repeat=1)
+    _, s_c, _ = coupled_run
+    s_fe, _ = fixed_run
+    assert r["cells"] == 4 * 4 * 8
+    assert r["steps"] == s_c["steps"]
+    assert r["points_converted"] == s_c["points_converted"] > 0
+    assert r["rk_points_final"] == s_c["rk_points"] == r["kernel_points"]
+    assert r["peak_ratio_fe"] == pytest.approx(s_fe["peak_ratio"], rel=1e-12, abs=0)
+    assert r["peak_ratio_coupled"] == pytest.approx(s_c["peak_ratio"], rel=1e-12, abs=0)
+    assert len(r["overhead_per_round"]) == 1
 
 
 def test_run_ending_before_any_peak_still_writes_its_pictures(tmp_path_factory):
