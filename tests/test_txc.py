@@ -150,12 +150,38 @@ def test_fixed_end_peaks_rise_with_confinement_and_stay_near_single_point(fixed_
 
 
 # ---- RK --------------------------------------------------------------------------------------------
+def cells_touching_constrained_nodes(out, diameter, height):
+    """Cells with a node on a constrained face, counted on the mesh written to ``out/fields.h5``.
+
+    txc.py constrains the nodes of the bottom (z = 0: axial) and top (z = H: axial, and lateral with
+    fixed ends) faces and of the symmetry planes x = 0 and y = 0 (normal component), found within
+    1e-9 max(H, D) of those planes.
+    """
+    import h5py
+    with h5py.File(os.path.join(out, "fields.h5"), "r") as f:
+        X = f["Mesh/mesh/geometry"][:]
+        cells = f["Mesh/mesh/topology"][:]
+    tol = 1e-9 * max(height, diameter)
+    on = (np.abs(X[:, 2]) < tol) | (np.abs(X[:, 2] - height) < tol) | (np.abs(X[:, 0]) < tol) | (np.abs(X[:, 1]) < tol)
+    return int(on[cells].any(axis=1).sum()), int(cells.shape[0])
+
+
 def test_rk_unconfined_reports_fe_layer(tmp_path_factory):
     """method = rk (the paper's): FE layer on the constrained cells reported; unconfined peak at
     rk_support 1.5 within 5 % of f'c (1.01 gives 0.87 f'c on this coarse O-grid: see txc.py)."""
-    s, _ = _run(tmp_path_factory, "txc_rk", method="rk", rk_support=1.5, ends="frictionless")
-    assert s["method"] == "rk" and s["rk_points"] + s["fe_layer_points"] == s["cells"] == 96
-    assert s["model"]["fe_layer_points"] == s["fe_layer_points"] == 66
+    s, out = _run(tmp_path_factory, "txc_rk", method="rk", rk_support=1.5, ends="frictionless")
+    c = s["config"]
+    touching, cells = cells_touching_constrained_nodes(out, c["diameter"], c["height"])
+    # the same count from the O-grid's structure (meshes/cylinder.py): a quarter layer has a core of
+    # k x k cells (k = circumferential_cells / 8) and a ring of radial_cells x 2k; both end layers touch
+    # a constrained face, and of every other layer the 2k - 1 core cells and 2 radial_cells ring cells
+    # along x = 0 or y = 0
+    k, nr, nz = c["circumferential_cells"] // 8, c["radial_cells"], c["axial_cells"]
+    layer = k * k + nr * 2 * k
+    assert cells == s["cells"] == nz * layer
+    assert touching == 2 * layer + (nz - 2) * (2 * k - 1 + 2 * nr)          # 66 of 96 at the defaults
+    assert s["method"] == "rk" and s["model"]["fe_layer_points"] == s["fe_layer_points"] == touching
+    assert s["rk_points"] == cells - touching
     assert abs(s["peak_stress_difference"] / FC - 1) < 0.05
 
 

@@ -366,7 +366,8 @@ def test_mesh_study_fixed_and_frictionless_ends(fixed_run, frictionless_run, tmp
     E, M = elastic_constants()
     peaks = [s["peak_ratio"] for s in (s4, s8, s16)]
     print(f"\nuuc fixed ends, 4/8/16 cells: K L / (E A) {k4:.6f} {k8:.6f} {k16:.6f}, order {order:.2f}, "
-          f"limit {k_limit:.6f}; peak / (f'c A) {[round(p, 4) for p in peaks]}; frictionless {f4['peak_ratio']:.4f} {f8['peak_ratio']:.4f}")
+          f"limit {k_limit:.6f}; peak / (f'c A) {[round(p, 4) for p in peaks]}; "
+          f"frictionless {f4['peak_ratio']:.4f} {f8['peak_ratio']:.4f}")
     assert k4 > k8 > k16 and order > 1.5, (k4, k8, k16, order)
     assert secant_stiffness(fout8) < k_limit < M / E
     assert all(p > f8["peak_ratio"] for p in peaks), peaks
