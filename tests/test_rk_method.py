@@ -101,39 +101,80 @@ def test_rk_support_beyond_the_halo_is_refused_under_mpi(tmp_path):
     assert "rk_support" in r.stderr and "halo" in r.stderr
 
 
-def test_rk_and_fe_differ_on_an_irregular_gmsh_mesh():
-    """On the O-grid cylinder (irregular cells) RK at s = 1.01 is no longer FE: the test shows by how much."""
+def _final_fields(out):
+    """Reference node coordinates, velocity and cell stresses (3x3, row-major) of the last field output."""
+    import h5py
+    with h5py.File(out / "fields.h5", "r") as f:
+        keys = list(f["Function/velocity"].keys())
+        last = keys[int(np.argmax([float(k.replace("_", ".")) for k in keys]))]
+        return f["Mesh/mesh/geometry"][:], f["Function/velocity"][last][:], f["Function/stress"][last][:]
+
+
+def test_rk_passes_the_homogeneous_patch_test_on_an_irregular_gmsh_mesh(tmp_path):
+    """Exact solution on the O-grid cylinder (irregular cells around the core square's corners).
+
+    Every boundary node moves with v = A X for all t and every node starts so: the deformation is
+    homogeneous, the stress uniform, its divergence zero, so v = A X stays exact inside, and the stress
+    is C : sym(A) t up to the finite-strain terms, relatively O(|A| t) (A is small: 1e-3 / s).
+
+    * FE and RK with variationally consistent gradients (VCI) reproduce it over 30 steps: velocity to
+      round-off (measured 2e-15 and 3e-13), stress within 10 |A| t (measured 3.2e-8 for both, |A| t = 6e-8).
+      So the RK-FE difference is bounded by the sum of the two errors.
+    * RK with the one-point Gauss rows reproduces the linear field in one step (its shape functions are
+      linearly complete on any mesh: the strain rate, hence the stress, is exact); over more steps the
+      uniform stress does not balance at the nodes (the integration constraint fails: 12 % velocity
+      error after 30 steps, the limitation VCI removes), which is not asserted.
+    """
     from conftest import small_cylinder_mesh
-    from fecrk.loads import fixed
+    from fecrk.io import read_summary
+    from fecrk.loads import VelocityBC
     from fecrk.materials import LinearElastic
     from fecrk.model import Model
     from fecrk.solver import ExplicitSolver, SolverOptions
     md = small_cylinder_mesh()
-    results = {}
-    for method, integration in (("fe", "gauss"), ("rk", "gauss"), ("rk-vci", "vci")):
+    X = md.X
+    radius, height, tol = 0.05, 0.1, 1e-9
+    on_boundary = (np.hypot(X[:, 0], X[:, 1]) > radius - tol) | (X[:, 2] < tol) | (X[:, 2] > height - tol)
+    boundary = np.flatnonzero(on_boundary)
+    interior_cells = int(np.sum(~on_boundary[md.cells].any(axis=1)))       # 64 of 192: 2 layers of 32
+    assert 0 < interior_cells < md.num_cells
+    A = np.array([[1.0, 0.3, -0.2], [0.1, -0.5, 0.4], [0.0, 0.2, 0.7]]) * 1e-3
+    material = LinearElastic(2400.0, 30e9, 0.2)
+    lam, mu = material.lame
+
+    def exact_stress(t):
+        D = 0.5 * (A + A.T) * t
+        return (lam * np.trace(D) * np.eye(3) + 2 * mu * D).ravel()
+
+    speed = np.abs(X @ A.T).max()
+    velocity = {}
+    for label, method, integration, steps in (("fe", "fe", "gauss", 30), ("rk-vci", "rk", "vci", 30),
+                                              ("rk-gauss", "rk", "gauss", 1)):
         model = Model(md)
-        model.add_part("c", LinearElastic(2400.0, 30e9, 0.2))
-        model.add_bc(fixed(md.nodes_on_box_face("zmin")))
-        model.initial_velocity = lambda X: np.column_stack([0 * X[:, 0], 0 * X[:, 0], -1.0 * X[:, 2] / 0.1])
-        solver = ExplicitSolver(model, SolverOptions(t_end=2e-5, method=method[:2], progress_interval=None,
+        model.add_part("c", material)
+        vb = X @ A.T
+        for n in boundary:
+            for i in range(3):
+                model.add_bc(VelocityBC([n], [i], float(vb[n, i]), f"node{n}_{i}"))
+        model.initial_velocity = lambda Y: Y @ A.T
+        out = tmp_path / label
+        solver = ExplicitSolver(model, SolverOptions(t_end=1.0, max_steps=steps, method=method, rk_support=1.01,
                                                      rk_integration=integration, bulk_linear=0.0,
-                                                     bulk_quadratic=0.0))
+                                                     bulk_quadratic=0.0, progress_interval=None,
+                                                     output_dir=str(out)))
         solver.run()
-        results[method] = (solver.state.stress.copy(), solver.v.copy(), solver.rk)
-    s_fe, v_fe, _ = results["fe"]
-    s_rk, v_rk, rk = results["rk"]
-    assert rk.points.size > 0
-    diff_s = np.abs(s_rk - s_fe).max() / np.abs(s_fe).max()
-    diff_v = np.abs(v_rk - v_fe).max() / np.abs(v_fe).max()
-    print(f"\nirregular O-grid, RK s=1.01 against FE: max stress difference {diff_s:.2%}, velocity {diff_v:.2%}")
-    # They differ on irregular cells, and by a lot: one-point Gauss integration of RK rows does not
-    # satisfy the integration constraint, so a uniform stress leaves spurious interior forces
-    # (README, "Known limitations"; 28% stress, 51% velocity difference here when written)
-    assert diff_s > 1e-4 and diff_v > 1e-3
-    assert np.all(np.isfinite(v_rk))
-    # Variationally consistent gradients (rk_integration = "vci") remove most of it
-    s_vci, v_vci, rk_vci = results["rk-vci"]
-    vci_s = np.abs(s_vci - s_fe).max() / np.abs(s_fe).max()
-    vci_v = np.abs(v_vci - v_fe).max() / np.abs(v_fe).max()
-    print(f"with VCI: stress {vci_s:.2%}, velocity {vci_v:.2%}; constraint residual {rk_vci.vci_residual:.1e}")
-    assert vci_s < 0.5 * diff_s and vci_v < 0.5 * diff_v and rk_vci.vci_residual < 1e-10
+        s = read_summary(out / "summary.json")
+        assert s["status"] == "completed" and s["steps"] == steps
+        if method == "rk":
+            assert s["rk_points"] == interior_cells and s["fe_layer_points"] == md.num_cells - interior_cells
+        Xo, v, stress = _final_fields(out)
+        t = s["t_end"]
+        v_err = np.abs(v - Xo @ A.T).max() / speed
+        s_err = np.abs(stress - exact_stress(t)[None, :]).max() / np.abs(exact_stress(t)).max()
+        bound = 10 * np.linalg.norm(A, 2) * t
+        print(f"\n{label}, {steps} steps: velocity error {v_err:.1e}, stress error {s_err:.1e} (bound {bound:.1e})")
+        assert v_err < 1e-11, (label, v_err)
+        assert s_err < bound, (label, s_err, bound)
+        order = np.lexsort(Xo.T[::-1])
+        velocity[label] = v[order]
+    np.testing.assert_allclose(velocity["rk-vci"], velocity["fe"], rtol=0, atol=2e-11 * speed)
