@@ -98,21 +98,58 @@ def test_unknown_trigger_variable_is_refused():
         ExplicitSolver(model, SolverOptions(t_end=1e-6, method="coupled", trigger_variable="lambda"))
 
 
+def _last_fields(out, names):
+    import h5py
+    with h5py.File(out / "fields.h5", "r") as f:
+        keys = list(f["Function/velocity"].keys())
+        last = keys[int(np.argmax([float(k.replace("_", ".")) for k in keys]))]
+        return {n: f[f"Function/{n}"][last][:] for n in names}
+
+
 def test_restart_of_a_coupled_run_with_conversions(tmp_path):
-    """A coupled uuc run restarted after its first conversions reproduces the uninterrupted run."""
+    """A coupled uuc run restarted after its first conversions reproduces the uninterrupted run to
+    round-off: the final fields, the summary (conversion counters and events, energies, energy error)
+    and every column of the final history row.
+
+    Fails on the code of this commit: the conversion counters (points_converted, the conversion events)
+    are not in the checkpoint, so the restarted run only counts the conversions after the restart.
+    """
+    from fecrk.io import read_history, read_summary
     from fecrk.run import run_scene
     values = dict(progress_interval=0)
-    full, full_result = run_scene("uuc", values, output_dir=str(tmp_path / "full"))
+    _, full_result = run_scene("uuc", values, output_dir=str(tmp_path / "full"))
     t_end = full_result.summary["t_end"]
     _, first = run_scene("uuc", dict(values, t_end=0.6 * t_end), output_dir=str(tmp_path / "a"))
-    assert 0 < first.summary["rk_points"] < full_result.summary["rk_points"] + 1
-    again, result = run_scene("uuc", dict(values, t_end=t_end), output_dir=str(tmp_path / "b"),
-                              restart=str(tmp_path / "a" / "checkpoint"))
-    assert again.step == full.step and result.summary["rk_points"] == full_result.summary["rk_points"]
-    np.testing.assert_allclose(again.v, full.v, rtol=0, atol=1e-10 * np.abs(full.v).max())
-    np.testing.assert_allclose(again.state.stress, full.state.stress, rtol=0,
-                               atol=1e-10 * np.abs(full.state.stress).max())
-    np.testing.assert_array_equal(again.state.coupling, full.state.coupling)
+    assert 0 < first.summary["rk_points"] < full_result.summary["rk_points"] + 1      # converted before the stop
+    run_scene("uuc", dict(values, t_end=t_end), output_dir=str(tmp_path / "b"),
+              restart=str(tmp_path / "a" / "checkpoint"))
+    full = read_summary(tmp_path / "full" / "summary.json")
+    again = read_summary(tmp_path / "b" / "summary.json")
+    wrong = []
+
+    def same(name, a, b, rtol=1e-10, atol=0.0):
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        if a.shape != b.shape or not np.allclose(a, b, rtol=rtol, atol=atol):
+            wrong.append(f"{name}: restarted {a.tolist()} vs uninterrupted {b.tolist()}")
+
+    for key in ("steps", "t_end", "rk_points", "points_converted", "fe_layer_points"):
+        same(f"summary {key}", again.get(key, np.nan), full.get(key, np.nan), rtol=1e-13)
+    same("summary conversion_events", again["conversion_events"], full["conversion_events"], rtol=1e-13)
+    same("summary energy_error", again["energy_error"], full["energy_error"], rtol=0, atol=1e-12)
+    for key, value in full["energies"].items():
+        atol = 1e-12 if key == "energy_error" else 1e-12 * abs(full["energies"]["external_work"])
+        same(f"summary energies.{key}", again["energies"][key], value, atol=atol)
+    h_full = read_history(tmp_path / "full" / "history.csv")
+    h_again = read_history(tmp_path / "b" / "history.csv")
+    assert list(h_again) == list(h_full)
+    for col in h_full:
+        same(f"history {col} (last row)", h_again[col][-1], h_full[col][-1],
+             atol=1e-12 * max(np.abs(h_full[col]).max(), 1e-300))
+    names = ("velocity", "displacement", "stress", "coupling", "triggered")
+    f_full, f_again = _last_fields(tmp_path / "full", names), _last_fields(tmp_path / "b", names)
+    for n in names:
+        same(f"final field {n}", f_again[n], f_full[n], rtol=0, atol=1e-10 * max(np.abs(f_full[n]).max(), 1e-300))
+    assert not wrong, "the restarted run differs from the uninterrupted one:\n  " + "\n  ".join(wrong)
 
 
 def test_fired_points_matches_the_numpy_trigger_values():
