@@ -31,18 +31,20 @@ def test_forced_conversion_conserves_mass_momentum_and_energy():
                 hourglass=0.1)
     solver = ExplicitSolver(model, SolverOptions(**opts))
     events = []
-    original = solver.rk.after_step
+    rk = solver.contributor("hex-rk")
+    original = rk.after_step
+    s = solver
 
-    def watched(s):
-        e_before = dict(s.energy)
+    def watched():
+        e_before = list(s.ledger.totals)
         momentum = np.sum(s.mass[:, None] * s.v, axis=0)
         mass = s.mass.sum()
-        n = original(s)
-        if n:
-            events.append((n, mass, s.mass.sum(), momentum, np.sum(s.mass[:, None] * s.v, axis=0),
-                           e_before, dict(s.energy)))
-        return n
-    solver.rk.after_step = watched
+        converted = original()
+        if converted:
+            events.append((converted, mass, s.mass.sum(), momentum, np.sum(s.mass[:, None] * s.v, axis=0),
+                           e_before, list(s.ledger.totals)))
+        return converted
+    rk.after_step = watched         # observe the family's conversions from outside
     result = solver.run()
     assert events, "the trigger never fired"
     assert result.summary["rk_points"] > 0 and result.summary["points_converted"] > 0
@@ -53,10 +55,9 @@ def test_forced_conversion_conserves_mass_momentum_and_energy():
     assert np.all(np.diff([t for t, _ in result.summary["conversion_events"]]) > 0)
     R = solver.state.coupling
     assert np.all((R >= 0) & (R <= 1)) and np.any((R > 0) & (R < 1))   # a real transition zone
-    assert np.all(R[solver.rk.fe_only] == 0)                              # BC layer stays FE
+    assert np.all(R[rk.fe_only] == 0)                              # BC layer stays FE
     # conversions update R only near the newly triggered points: the result is still the ramp of the
     # distance to the nearest point ever triggered (the triggered set only grows, so max over time = now)
-    rk = solver.rk
     centres = rk.centroids
     triggered = centres[solver.state.triggered > 0.0]
     d = np.min(np.linalg.norm(centres[:, None, :] - triggered[None, :, :], axis=2), axis=1)
@@ -76,9 +77,10 @@ def test_patch_test_across_a_transition_zone():
                                                  trigger_threshold=1e30, rk_support=1.6, max_steps=1,
                                                  bulk_linear=0.0, bulk_quadratic=0.0, progress_interval=None))
     # Impose a transition: R ramps with x across the block
-    centres = solver.rk.centroids
+    rk = solver.contributor("hex-rk")
+    centres = rk.centroids
     solver.state.coupling[:] = np.clip((centres[:, 0] - 0.3) / 0.4, 0.0, 1.0)
-    solver.rk._rebuild(solver)
+    rk._rebuild()
     R = solver.state.coupling
     assert np.any(R == 0) and np.any(R == 1) and np.any((R > 0) & (R < 1))
     solver.run()

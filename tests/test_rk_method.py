@@ -78,7 +78,8 @@ def test_rk_patch_test_through_the_solver_on_a_distorted_mesh():
                            2 * mu * D[2, 0]])
         np.testing.assert_allclose(solver.state.stress, np.broadcast_to(expect, solver.state.stress.shape),
                                    rtol=1e-6, atol=1e-9 * np.abs(expect).max())
-        assert solver.rk is None or solver.rk.points.size == 64
+        rk = solver.contributor("hex-rk")
+        assert rk is None or rk.points.size == 64
 
 
 @pytest.mark.mpi

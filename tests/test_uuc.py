@@ -286,10 +286,10 @@ def test_conversion_only_after_the_peak_and_only_where_triggered(coupled_run):
     # delta >= 1.995 outside the FE layer (cells touching constrained nodes) has converted
     assert s["max_distance_converted_to_triggered_over_d2"] < 1.0
     delta = solver.state.history_column("delta")
-    due = (delta >= TRIGGER_DELTA) & ~solver.rk.fe_only
+    due = (delta >= TRIGGER_DELTA) & ~solver.contributor("hex-rk").fe_only
     assert due.sum() > 0 and np.all(solver.state.coupling[due] > 0.0)
-    assert np.all(solver.state.coupling[solver.rk.fe_only] == 0.0)
-    assert s["fe_layer_points"] == int(solver.rk.fe_only.sum())
+    assert np.all(solver.state.coupling[solver.contributor("hex-rk").fe_only] == 0.0)
+    assert s["fe_layer_points"] == int(solver.contributor("hex-rk").fe_only.sum())
 
 
 def test_snapshots_and_R_never_decreases(coupled_run):
@@ -315,7 +315,7 @@ def test_snapshots_and_R_never_decreases(coupled_run):
     assert rows[-1]["points_triggered"] == s["points_converted"]
     # node classes of the last snapshot are the solver's (serial: local nodes are the global ones)
     if MPI.COMM_WORLD.size == 1:
-        cls = solver.rk.node_classes(solver)
+        cls = solver.contributor("hex-rk").node_classes()
         assert np.array_equal(z["node_classes"][-1][solver.mesh.global_nodes], cls)
         assert np.allclose(z["x"][-1][solver.mesh.global_nodes], solver.x)
         assert rows[-1]["nodes_rk"] == int(np.sum(cls == 2)) and rows[-1]["nodes_coupled"] == int(np.sum(cls == 1))
