@@ -125,7 +125,7 @@ def bench_kcc(cells: int = 20, steps: int = 50, preload_strain: float = 0.0035, 
     preload_wall = time.perf_counter() - t0
     # Time at a tenth of the preload speed (0.2 m/s, the uuc scene's rate), so the timed cycles add
     # little strain and the elastic / hardening / softening mix stays what it is here
-    solver.v *= 0.1
+    solver.v[:] *= 0.1
     dt = solver.dt_prev
     material = model.parts[0].material
     population = _population(solver, material.lambda_m)
