@@ -70,58 +70,62 @@ def point_time_step(vol, area, modulus, rho, tr_d, bulk_quadratic, bulk_linear):
 # enough for LLVM to inline (a call that returns a tuple stops the vectoriser). The arithmetic is the
 # scalar kernel's, operation for operation, so results are bit-for-bit those of one point at a time.
 
+# The batch layout below (BATCH, the ROW_* offsets, SCRATCH_SIZE) and the lane helpers are public: the
+# RK/coupled family (fecrk.elements.hex_rk) runs its 8-node rows and its hourglass forces through the
+# same scratch and the same SIMD phases.
+
 #: Cells per batch (two AVX2 vectors). Smaller batches keep the scratch (7.5 KB) and the batch's nodes in
 #: L1 between the phases: per cell 142 / 138 / 133 / 124 ns at 64 / 32 / 16 / 8 (one process, alternating;
 #: results are the same bit for bit at any size)
 BATCH = 8
-_X = 0          # 24 rows: x of node I, component i at _X + 3 I + i (end of step)
-_V = 24         # 24 rows: v^{n+1/2}
-_S = 48         # 6 rows: stress (rotated, then updated by the material)
-_SR = 54        # 6 rows: rotated stress before the material update
-_E = 60         # 6 rows: strain increment D dt (as the material left it)
-_VMID = 66      # mid-step volume
-_LEN = 67       # mid-step element length V_mid^(1/3)
-_RHO = 68       # reference density
-_VOL0 = 69      # reference volume (0 before the first call)
-_MOD = 70       # P-wave modulus
-_LAM = 71       # Lame lambda of elastic points (fast path)
-_MU = 72        # shear modulus of elastic points (fast path)
-_MEM = 73       # 13 rows: previous hourglass generalised forces (12) and bulk pressure (1)
-_F = 86         # 24 rows: nodal force of node I, component i at _F + 3 I + i
-_VOL = 110      # end-of-step volume
-_DT = 111       # stable time step of the point
-_DINT = 112     # internal work increment
-_POW = 113      # mean hourglass power
-_DBV = 114      # bulk-viscosity work increment
-_CERT = 115     # 1 when the Jacobian bound proves the cell uninverted
-_KFAIL = 116    # 1 when the mid-step volume is not positive
-_DTHG = 117     # the viscous hourglass limit of the stable step alone
-_ROWS = 118
-_BUF = _ROWS * BATCH    # then 6 + 6 doubles: stress and strain increment handed to a material update
+ROW_X = 0          # 24 rows: x of node I, component i at ROW_X + 3 I + i (end of step)
+ROW_V = 24         # 24 rows: v^{n+1/2}
+ROW_S = 48         # 6 rows: stress (rotated, then updated by the material)
+ROW_SR = 54        # 6 rows: rotated stress before the material update
+ROW_E = 60         # 6 rows: strain increment D dt (as the material left it)
+ROW_VMID = 66      # mid-step volume
+ROW_LEN = 67       # mid-step element length V_mid^(1/3)
+ROW_RHO = 68       # reference density
+ROW_VOL0 = 69      # reference volume (0 before the first call)
+ROW_MOD = 70       # P-wave modulus
+ROW_LAM = 71       # Lame lambda of elastic points (fast path)
+ROW_MU = 72        # shear modulus of elastic points (fast path)
+ROW_MEM = 73       # 13 rows: previous hourglass generalised forces (12) and bulk pressure (1)
+ROW_F = 86         # 24 rows: nodal force of node I, component i at ROW_F + 3 I + i
+ROW_VOL = 110      # end-of-step volume
+ROW_DT = 111       # stable time step of the point
+ROW_DINT = 112     # internal work increment
+ROW_POW = 113      # mean hourglass power
+ROW_DBV = 114      # bulk-viscosity work increment
+ROW_CERT = 115     # 1 when the Jacobian bound proves the cell uninverted
+ROW_KFAIL = 116    # 1 when the mid-step volume is not positive
+ROW_DTHG = 117     # the viscous hourglass limit of the stable step alone
+NUM_ROWS = 118
+MATERIAL_BUFFER = NUM_ROWS * BATCH    # then 6 + 6 doubles: stress and strain increment handed to a material update
 #: Length of the scratch array one kernel call needs (float64)
-SCRATCH_SIZE = _BUF + 12
+SCRATCH_SIZE = MATERIAL_BUFFER + 12
 
 
 # Unsigned indices: numba's negative-index wrap-around on signed ones hides the access pattern from
 # LLVM ("cannot identify array bounds") and the loop stays scalar.
 @numba.njit(cache=True)
-def _get(w, row, c):
+def lane_get(w, row, c):
     return w[numba.uint64(row * BATCH + c)]
 
 
 @numba.njit(cache=True)
-def _set(w, row, c, value):
+def lane_set(w, row, c, value):
     w[numba.uint64(row * BATCH + c)] = value
 
 
 @numba.njit(cache=True)
-def _ld3(w, row, c):
+def lane_load3(w, row, c):
     i = numba.uint64(row * BATCH + c)
     return (w[i], w[i + numba.uint64(BATCH)], w[i + numba.uint64(2 * BATCH)])
 
 
 @numba.njit(cache=True)
-def _st3(w, row, c, a, b, d):
+def lane_store3(w, row, c, a, b, d):
     i = numba.uint64(row * BATCH + c)
     w[i] = a
     w[i + numba.uint64(BATCH)] = b
@@ -136,19 +140,19 @@ def _mid_t(a, h, b):
 
 @numba.njit(cache=True)
 def _gather_nodes(points, k0, nb, cells, x, v, w):
-    """Scalar gather of the x and v of the cells of points[k0:k0+nb] into rows _X and _V."""
+    """Scalar gather of the x and v of the cells of points[k0:k0+nb] into rows ROW_X and ROW_V."""
     step = numba.uint64(BATCH)
     for c in range(nb):
         p = numba.uint64(points[k0 + c])
-        row = numba.uint64(_X * BATCH + c)
+        row = numba.uint64(ROW_X * BATCH + c)
         for node in range(8):
             n = numba.uint64(cells[p, numba.uint64(node)])
             w[row] = x[n, numba.uint64(0)]
             w[row + step] = x[n, numba.uint64(1)]
             w[row + numba.uint64(2 * BATCH)] = x[n, numba.uint64(2)]
-            w[row + numba.uint64((_V - _X) * BATCH)] = v[n, numba.uint64(0)]
-            w[row + numba.uint64((_V - _X + 1) * BATCH)] = v[n, numba.uint64(1)]
-            w[row + numba.uint64((_V - _X + 2) * BATCH)] = v[n, numba.uint64(2)]
+            w[row + numba.uint64((ROW_V - ROW_X) * BATCH)] = v[n, numba.uint64(0)]
+            w[row + numba.uint64((ROW_V - ROW_X + 1) * BATCH)] = v[n, numba.uint64(1)]
+            w[row + numba.uint64((ROW_V - ROW_X + 2) * BATCH)] = v[n, numba.uint64(2)]
             row += numba.uint64(3 * BATCH)
 
 
@@ -161,17 +165,17 @@ def _gather(points, k0, nb, cells, x, v, stress, wave_modulus, volume0, memory, 
     for c in range(nb):
         p = numba.uint64(points[k0 + c])
         for i in range(6):
-            _set(w, _S + i, c, stress[p, numba.uint64(i)])
+            lane_set(w, ROW_S + i, c, stress[p, numba.uint64(i)])
         for i in range(13):
-            _set(w, _MEM + i, c, memory[p, numba.uint64(i)])
+            lane_set(w, ROW_MEM + i, c, memory[p, numba.uint64(i)])
         part = point_part[p]
-        w[_RHO * BATCH + c] = density[part]
-        w[_VOL0 * BATCH + c] = volume0[p]
-        w[_MOD * BATCH + c] = wave_modulus[p]
-        w[_KFAIL * BATCH + c] = 0.0
+        w[ROW_RHO * BATCH + c] = density[part]
+        w[ROW_VOL0 * BATCH + c] = volume0[p]
+        w[ROW_MOD * BATCH + c] = wave_modulus[p]
+        w[ROW_KFAIL * BATCH + c] = 0.0
         if kinds[part] == KIND_ELASTIC:
-            w[_LAM * BATCH + c] = params[part, P_LAMBDA]
-            w[_MU * BATCH + c] = params[part, P_MU]
+            w[ROW_LAM * BATCH + c] = params[part, P_LAMBDA]
+            w[ROW_MU * BATCH + c] = params[part, P_MU]
         else:
             all_elastic = False
     return all_elastic
@@ -180,8 +184,9 @@ def _gather(points, k0, nb, cells, x, v, stress, wave_modulus, volume0, memory, 
 @numba.njit(cache=True, inline="always")
 def _walsh_rows(w, c, row):
     """Walsh transform of the 8 nodal 3-vectors of lane ``c`` in rows ``row .. row + 23`` (positions or velocities)."""
-    return walsh_forward_t(_ld3(w, row, c), _ld3(w, row + 3, c), _ld3(w, row + 6, c), _ld3(w, row + 9, c),
-                           _ld3(w, row + 12, c), _ld3(w, row + 15, c), _ld3(w, row + 18, c), _ld3(w, row + 21, c))
+    return walsh_forward_t(lane_load3(w, row, c), lane_load3(w, row + 3, c), lane_load3(w, row + 6, c),
+                           lane_load3(w, row + 9, c), lane_load3(w, row + 12, c), lane_load3(w, row + 15, c),
+                           lane_load3(w, row + 18, c), lane_load3(w, row + 21, c))
 
 
 @numba.njit(cache=True, inline="always")
@@ -205,56 +210,56 @@ def bulk_pressure(rho_mid, elem_length, wave_speed, tr_d, bulk_quadratic, bulk_l
 
 @numba.njit(cache=True, inline="always")
 def work_and_bulk_viscosity(w, c, dt, bulk_quadratic, bulk_linear):
-    """Internal-work and bulk-viscosity increments of lane ``c`` over the step (from rows _S, _SR, _E, _VMID,
-    _LEN, _RHO, _VOL0, _MOD); keeps the new bulk pressure in row _MEM + 12.
+    """Internal-work and bulk-viscosity increments of lane ``c`` over the step (from rows ROW_S, ROW_SR, ROW_E,
+    ROW_VMID, ROW_LEN, ROW_RHO, ROW_VOL0, ROW_MOD); keeps the new bulk pressure in row ROW_MEM + 12.
 
     Returns (q (Pa), tr_d (1/s), work increment (J), bulk-viscosity work increment (J)). The first call
-    (dt = 0) runs on neutral rows (:func:`_unstrained_rows`): tr_d = 0 and q keeps its old value, so that
+    (dt = 0) runs on neutral rows (:func:`unstrained_rows`): tr_d = 0 and q keeps its old value, so that
     no tuple has to cross a branch (a phi of tuples stops the vectoriser). Inlined into SIMD loops.
     """
     strained = dt > 0.0
     dt_divisor = dt if strained else 1.0
-    rho = _get(w, _RHO, c)
-    v0 = _get(w, _VOL0, c)
-    modulus = _get(w, _MOD, c)
-    s0, s1, s2 = _ld3(w, _S, c)
-    s3, s4, s5 = _ld3(w, _S + 3, c)
-    r0, r1, r2 = _ld3(w, _SR, c)
-    r3, r4, r5 = _ld3(w, _SR + 3, c)
-    e0, e1, e2 = _ld3(w, _E, c)
-    e3, e4, e5 = _ld3(w, _E + 3, c)
-    vol_mid = _get(w, _VMID, c)
-    elem_length = _get(w, _LEN, c)
+    rho = lane_get(w, ROW_RHO, c)
+    v0 = lane_get(w, ROW_VOL0, c)
+    modulus = lane_get(w, ROW_MOD, c)
+    s0, s1, s2 = lane_load3(w, ROW_S, c)
+    s3, s4, s5 = lane_load3(w, ROW_S + 3, c)
+    r0, r1, r2 = lane_load3(w, ROW_SR, c)
+    r3, r4, r5 = lane_load3(w, ROW_SR + 3, c)
+    e0, e1, e2 = lane_load3(w, ROW_E, c)
+    e3, e4, e5 = lane_load3(w, ROW_E + 3, c)
+    vol_mid = lane_get(w, ROW_VMID, c)
+    elem_length = lane_get(w, ROW_LEN, c)
     de = stress_work_density((r0, r1, r2, r3, r4, r5), (s0, s1, s2, s3, s4, s5), (e0, e1, e2, e3, e4, e5))
     tr_d = (e0 + e1 + e2) / dt_divisor
     rho_mid = rho * v0 / vol_mid if v0 > 0.0 else rho      # current density (v0 = 0 before the first call)
     cq = np.sqrt(modulus / rho)
     q_comp = bulk_pressure(rho_mid, elem_length, cq, tr_d, bulk_quadratic, bulk_linear)
     q = q_comp if tr_d < 0.0 else 0.0
-    q_old = _get(w, _MEM + 12, c)
-    _set(w, _MEM + 12, c, q if strained else q_old)
+    q_old = lane_get(w, ROW_MEM + 12, c)
+    lane_set(w, ROW_MEM + 12, c, q if strained else q_old)
     return q, tr_d, de * vol_mid, -0.5 * (q_old + q) * tr_d * dt * vol_mid
 
 
 @numba.njit(cache=True, inline="always")
 def strain_and_rotation(w, c, L, dt, vol_mid):
     """From the mid-step velocity gradient ``L`` (row-major 9-tuple, 1/s) of lane ``c``: the strain
-    increment D dt into rows _E, the Hughes-Winget rotation of the stress in rows _S (also kept in _SR),
+    increment D dt into rows ROW_E, the Hughes-Winget rotation of the stress in rows ROW_S (also kept in ROW_SR),
     the mid-step volume and length, and the failure flag of a non-positive volume. Inlined into SIMD loops."""
     L00, L01, L02, L10, L11, L12, L20, L21, L22 = L
-    _st3(w, _E, c, L00 * dt, L11 * dt, L22 * dt)
-    _st3(w, _E + 3, c, 0.5 * (L01 + L10) * dt, 0.5 * (L12 + L21) * dt, 0.5 * (L20 + L02) * dt)
-    s00, s11, s22 = _ld3(w, _S, c)
-    s01, s12, s20 = _ld3(w, _S + 3, c)
+    lane_store3(w, ROW_E, c, L00 * dt, L11 * dt, L22 * dt)
+    lane_store3(w, ROW_E + 3, c, 0.5 * (L01 + L10) * dt, 0.5 * (L12 + L21) * dt, 0.5 * (L20 + L02) * dt)
+    s00, s11, s22 = lane_load3(w, ROW_S, c)
+    s01, s12, s20 = lane_load3(w, ROW_S + 3, c)
     r = rotate_stress_t(s00, s11, s22, s01, s12, s20, 0.5 * (L21 - L12) * dt, 0.5 * (L02 - L20) * dt,
                         0.5 * (L10 - L01) * dt)
-    _st3(w, _S, c, r[0], r[1], r[2])
-    _st3(w, _S + 3, c, r[3], r[4], r[5])
-    _st3(w, _SR, c, r[0], r[1], r[2])
-    _st3(w, _SR + 3, c, r[3], r[4], r[5])
-    _set(w, _VMID, c, vol_mid)
-    _set(w, _LEN, c, cbrt_s(vol_mid))
-    _set(w, _KFAIL, c, 0.0 if vol_mid > 0.0 else 1.0)
+    lane_store3(w, ROW_S, c, r[0], r[1], r[2])
+    lane_store3(w, ROW_S + 3, c, r[3], r[4], r[5])
+    lane_store3(w, ROW_SR, c, r[0], r[1], r[2])
+    lane_store3(w, ROW_SR + 3, c, r[3], r[4], r[5])
+    lane_set(w, ROW_VMID, c, vol_mid)
+    lane_set(w, ROW_LEN, c, cbrt_s(vol_mid))
+    lane_set(w, ROW_KFAIL, c, 0.0 if vol_mid > 0.0 else 1.0)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -262,8 +267,8 @@ def _kinematics(w, nb, dt):
     """SIMD: mid-step volume and velocity gradient, strain increment, Hughes-Winget rotation of the stress."""
     hdt = 0.5 * dt
     for c in range(nb):
-        A0, A1, A2, A3, A4, A5, A6, A7 = _walsh_rows(w, c, _X)
-        B0, B1, B2, B3, B4, B5, B6, B7 = _walsh_rows(w, c, _V)
+        A0, A1, A2, A3, A4, A5, A6, A7 = _walsh_rows(w, c, ROW_X)
+        B0, B1, B2, B3, B4, B5, B6, B7 = _walsh_rows(w, c, ROW_V)
         M1 = _mid_t(A1, hdt, B1)
         M2 = _mid_t(A2, hdt, B2)
         M3 = _mid_t(A3, hdt, B3)
@@ -277,49 +282,49 @@ def _kinematics(w, nb, dt):
 
 
 @numba.njit(cache=True)
-def _unstrained_rows(w, nb):
+def unstrained_rows(w, nb):
     """Neutral kinematics rows for the first call (dt = 0): no strain, unit mid-step volume and length."""
     for c in range(nb):
         for i in range(6):
-            _set(w, _E + i, c, 0.0)
-            _set(w, _SR + i, c, _get(w, _S + i, c))
-        _set(w, _VMID, c, 1.0)
-        _set(w, _LEN, c, 1.0)
+            lane_set(w, ROW_E + i, c, 0.0)
+            lane_set(w, ROW_SR + i, c, lane_get(w, ROW_S + i, c))
+        lane_set(w, ROW_VMID, c, 1.0)
+        lane_set(w, ROW_LEN, c, 1.0)
 
 
 @numba.njit(cache=True)
-def _elastic_batch(w, nb):
+def elastic_batch(w, nb):
     """SIMD Hooke increment of :func:`fecrk.materials.elastic.elastic_update` for an all-elastic batch."""
     for c in range(nb):
-        lam = _get(w, _LAM, c)
-        mu = _get(w, _MU, c)
-        e0, e1, e2 = _ld3(w, _E, c)
-        e3, e4, e5 = _ld3(w, _E + 3, c)
+        lam = lane_get(w, ROW_LAM, c)
+        mu = lane_get(w, ROW_MU, c)
+        e0, e1, e2 = lane_load3(w, ROW_E, c)
+        e3, e4, e5 = lane_load3(w, ROW_E + 3, c)
         tr = e0 + e1 + e2
-        s0, s1, s2 = _ld3(w, _S, c)
-        s3, s4, s5 = _ld3(w, _S + 3, c)
-        _st3(w, _S, c, s0 + (lam * tr + 2.0 * mu * e0), s1 + (lam * tr + 2.0 * mu * e1),
+        s0, s1, s2 = lane_load3(w, ROW_S, c)
+        s3, s4, s5 = lane_load3(w, ROW_S + 3, c)
+        lane_store3(w, ROW_S, c, s0 + (lam * tr + 2.0 * mu * e0), s1 + (lam * tr + 2.0 * mu * e1),
              s2 + (lam * tr + 2.0 * mu * e2))
-        _st3(w, _S + 3, c, s3 + 2.0 * mu * e3, s4 + 2.0 * mu * e4, s5 + 2.0 * mu * e5)
-        _set(w, _MOD, c, lam + 2.0 * mu)
+        lane_store3(w, ROW_S + 3, c, s3 + 2.0 * mu * e3, s4 + 2.0 * mu * e4, s5 + 2.0 * mu * e5)
+        lane_set(w, ROW_MOD, c, lam + 2.0 * mu)
 
 
 @numba.njit(cache=True)
-def _materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf):
+def materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf):
     """Scalar material calls of a batch through the dispatch (any model); skips failed points."""
     for c in range(nb):
-        if w[_KFAIL * BATCH + c] != 0.0:
+        if w[ROW_KFAIL * BATCH + c] != 0.0:
             continue
         p = points[k0 + c]
         part = point_part[p]
         for i in range(6):
-            sbuf[i] = w[(_S + i) * BATCH + c]
-            dbuf[i] = w[(_E + i) * BATCH + c]
-        modulus = material_update(kinds[part], params[part], sbuf, history[p], dbuf, dt, w[_LEN * BATCH + c])
+            sbuf[i] = w[(ROW_S + i) * BATCH + c]
+            dbuf[i] = w[(ROW_E + i) * BATCH + c]
+        modulus = material_update(kinds[part], params[part], sbuf, history[p], dbuf, dt, w[ROW_LEN * BATCH + c])
         for i in range(6):
-            w[(_S + i) * BATCH + c] = sbuf[i]
-            w[(_E + i) * BATCH + c] = dbuf[i]
-        w[_MOD * BATCH + c] = modulus
+            w[(ROW_S + i) * BATCH + c] = sbuf[i]
+            w[(ROW_E + i) * BATCH + c] = dbuf[i]
+        w[ROW_MOD * BATCH + c] = modulus
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -327,18 +332,18 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
     """SIMD: work increments and bulk viscosity, end-of-step geometry, FB hourglass forces, nodal forces,
     the Jacobian bound and the point's stable time step."""
     for c in range(nb):
-        A0, A1, A2, A3, A4, A5, A6, A7 = _walsh_rows(w, c, _X)
-        B0, B1, B2, B3, B4, B5, B6, B7 = _walsh_rows(w, c, _V)
-        rho = _get(w, _RHO, c)
-        v0 = _get(w, _VOL0, c)
-        modulus = _get(w, _MOD, c)
-        s0, s1, s2 = _ld3(w, _S, c)
-        s3, s4, s5 = _ld3(w, _S + 3, c)
-        # work and bulk viscosity of the step (all zero on the first call, dt = 0: see _unstrained_rows)
+        A0, A1, A2, A3, A4, A5, A6, A7 = _walsh_rows(w, c, ROW_X)
+        B0, B1, B2, B3, B4, B5, B6, B7 = _walsh_rows(w, c, ROW_V)
+        rho = lane_get(w, ROW_RHO, c)
+        v0 = lane_get(w, ROW_VOL0, c)
+        modulus = lane_get(w, ROW_MOD, c)
+        s0, s1, s2 = lane_load3(w, ROW_S, c)
+        s3, s4, s5 = lane_load3(w, ROW_S + 3, c)
+        # work and bulk viscosity of the step (all zero on the first call, dt = 0: see unstrained_rows)
         q, tr_d, d_int, d_bv = work_and_bulk_viscosity(w, c, dt, bulk_quadratic, bulk_linear)
         # end-of-step dV/dA and the exact volume
         G1, G2, G3, G4, G5, G6, vol = volume_derivatives_i(A1, A2, A3, A4, A5, A6)
-        _set(w, _CERT, c, 1.0 if jacobian_surely_positive_i(A1, A2, A3, A4, A5, A6, A7) else 0.0)
+        lane_set(w, ROW_CERT, c, 1.0 if jacobian_surely_positive_i(A1, A2, A3, A4, A5, A6, A7) else 0.0)
         c_wave = np.sqrt(modulus / rho)
         # F_k = M G_k (+ a_h q_k for k >= 4), M = sigma - qI - h sum q_k (x) A_k
         m00 = s0 - q
@@ -358,41 +363,42 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
         c_dt = c_wave if modulus >= 0.0 else 0.0
         qb = bulk_linear * c_dt + bulk_quadratic * length * abs(tr_d) if tr_d < 0.0 else 0.0
         dt_p = length / (qb + np.sqrt(qb * qb + c_dt * c_dt))
-        _set(w, _DT, c, dt_p if dt_p < dt_hg else dt_hg)
-        _set(w, _DTHG, c, dt_hg)
-        _set(w, _VOL, c, vol)
-        _set(w, _DINT, c, d_int)
-        _set(w, _POW, c, power)
-        _set(w, _DBV, c, d_bv)
+        lane_set(w, ROW_DT, c, dt_p if dt_p < dt_hg else dt_hg)
+        lane_set(w, ROW_DTHG, c, dt_hg)
+        lane_set(w, ROW_VOL, c, vol)
+        lane_set(w, ROW_DINT, c, d_int)
+        lane_set(w, ROW_POW, c, power)
+        lane_set(w, ROW_DBV, c, d_bv)
 
 
 @numba.njit(cache=True, error_model="numpy")
 def hourglass_forces_batch(w, nb, hg_coefficient):
-    """SIMD: the FB viscous hourglass forces alone of the cells in rows _X, _V (an RK point's cell: its
-    stress acts through the RK row). Rows _F get the nodal forces, _MEM the new generalised forces, _VOL
-    the cell volume, _POW the mean power and _DTHG the viscous step limit. The arithmetic of
+    """SIMD: the FB viscous hourglass forces alone of the cells in rows ROW_X, ROW_V (an RK point's cell: its
+    stress acts through the RK row). Rows ROW_F get the nodal forces, ROW_MEM the new generalised forces, ROW_VOL
+    the cell volume, ROW_POW the mean power and ROW_DTHG the viscous step limit. The arithmetic of
     :func:`_forces_batch` with zero stress, so the same results bit for bit."""
     for c in range(nb):
-        A0, A1, A2, A3, A4, A5, A6, A7 = _walsh_rows(w, c, _X)
-        B0, B1, B2, B3, B4, B5, B6, B7 = _walsh_rows(w, c, _V)
+        A0, A1, A2, A3, A4, A5, A6, A7 = _walsh_rows(w, c, ROW_X)
+        B0, B1, B2, B3, B4, B5, B6, B7 = _walsh_rows(w, c, ROW_V)
         G1, G2, G3, G4, G5, G6, vol = volume_derivatives_i(A1, A2, A3, A4, A5, A6)
-        rho = _get(w, _RHO, c)
-        c_wave = np.sqrt(_get(w, _MOD, c) / rho)
+        rho = lane_get(w, ROW_RHO, c)
+        c_wave = np.sqrt(lane_get(w, ROW_MOD, c) / rho)
         power, dt_hg = _hourglass_nodal(w, c, (A1, A2, A3, A4, A5, A6, A7), (B1, B2, B3, B4, B5, B6, B7),
-                                        (G1, G2, G3, G4, G5, G6), vol, rho, _get(w, _VOL0, c), c_wave, hg_coefficient,
+                                        (G1, G2, G3, G4, G5, G6), vol, rho, lane_get(w, ROW_VOL0, c), c_wave,
+                                        hg_coefficient,
                                         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-        _set(w, _VOL, c, vol)
-        _set(w, _POW, c, power)
-        _set(w, _DTHG, c, dt_hg)
+        lane_set(w, ROW_VOL, c, vol)
+        lane_set(w, ROW_POW, c, power)
+        lane_set(w, ROW_DTHG, c, dt_hg)
 
 
 @numba.njit(cache=True, inline="always")
 def _hourglass_nodal(w, c, A, B, G, vol, rho, v0, c_wave, hg_coefficient, M):
     """FB viscous hourglass forces of cell lane ``c`` and its nodal forces, the inverse transform of
-    F_k = M G_k (+ a_h q_k for k >= 4) with M = (the given M) - (a_h / V) sum_k q_k (x) A_k, into rows _F.
+    F_k = M G_k (+ a_h q_k for k >= 4) with M = (the given M) - (a_h / V) sum_k q_k (x) A_k, into rows ROW_F.
 
     The given M is sigma - qI for an FE point and zero for an RK point's cell (hourglass alone). Keeps
-    the new generalised forces in rows _MEM; returns (mean hourglass power (W), viscous dt limit (s)).
+    the new generalised forces in rows ROW_MEM; returns (mean hourglass power (W), viscous dt limit (s)).
     ``A`` = (A1..A7), ``B`` = (B1..B7) are the Walsh transforms of the positions and velocities, ``G`` =
     (G1..G6) = dV/dA_k, ``M`` a row-major 9-tuple. Inlined by numba into the SIMD batch loops (a plain
     call would stop the vectoriser; more than 30 arguments would stop numba's inliner).
@@ -447,17 +453,17 @@ def _hourglass_nodal(w, c, A, B, G, vol, rho, v0, c_wave, hg_coefficient, M):
 
 @numba.njit(cache=True)
 def _nodal_rows(w, c, f1, f2, f3, f4, f5, f6, f7, comp):
-    """Component ``comp`` of the eight nodal forces, the inverse transform of (0, F_1..F_7), into rows _F."""
+    """Component ``comp`` of the eight nodal forces, the inverse transform of (0, F_1..F_7), into rows ROW_F."""
     b0, b1, b2, b3 = inverse_butterfly_t(0.0 - f3, f2 - f4, f1 - f5, f6 - f7)
-    _set(w, _F + comp, c, b0)
-    _set(w, _F + 3 + comp, c, b1)
-    _set(w, _F + 6 + comp, c, b2)
-    _set(w, _F + 9 + comp, c, b3)
+    lane_set(w, ROW_F + comp, c, b0)
+    lane_set(w, ROW_F + 3 + comp, c, b1)
+    lane_set(w, ROW_F + 6 + comp, c, b2)
+    lane_set(w, ROW_F + 9 + comp, c, b3)
     t4, t5, t6, t7 = inverse_butterfly_t(0.0 + f3, f2 + f4, f1 + f5, f6 + f7)
-    _set(w, _F + 12 + comp, c, t4)
-    _set(w, _F + 15 + comp, c, t5)
-    _set(w, _F + 18 + comp, c, t6)
-    _set(w, _F + 21 + comp, c, t7)
+    lane_set(w, ROW_F + 12 + comp, c, t4)
+    lane_set(w, ROW_F + 15 + comp, c, t5)
+    lane_set(w, ROW_F + 18 + comp, c, t6)
+    lane_set(w, ROW_F + 21 + comp, c, t7)
 
 
 @numba.njit(cache=True)
@@ -473,10 +479,10 @@ def _dot3(a, b, d, G):
 
 @numba.njit(cache=True)
 def _trapezoid_rows(w, c, j, Hk, qk, power):
-    """Mean hourglass power of mode rows _MEM + j..j+2, ``(H^old + H^new) . q / 2`` added to ``power`` (W);
+    """Mean hourglass power of mode rows ROW_MEM + j..j+2, ``(H^old + H^new) . q / 2`` added to ``power`` (W);
     stores H^new. H^old acted during the step just taken with the velocities q now measured, so the pair
     is the trapezoidal work of the hourglass forces (exact in the central-difference energy balance)."""
-    r0 = numba.uint64((_MEM + j) * BATCH + c)
+    r0 = numba.uint64((ROW_MEM + j) * BATCH + c)
     r1 = r0 + numba.uint64(BATCH)
     r2 = r1 + numba.uint64(BATCH)
     power += 0.5 * (w[r0] + Hk[0]) * qk[0]
@@ -519,8 +525,8 @@ def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, v
     Failures are reported for the first failing point in the order of ``points``; points before it
     are fully updated. Returns (e_int, e_hourglass, e_bulk, dt_min, dt_point, fail_point, fail_code).
     """
-    sbuf = w[_BUF:_BUF + 6]           # views: the loop allocates nothing
-    dbuf = w[_BUF + 6:_BUF + 12]
+    sbuf = w[MATERIAL_BUFFER:MATERIAL_BUFFER + 6]           # views: the loop allocates nothing
+    dbuf = w[MATERIAL_BUFFER + 6:MATERIAL_BUFFER + 12]
     e_int = 0.0
     e_hg = 0.0
     e_bv = 0.0
@@ -533,34 +539,34 @@ def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, v
         if dt > 0.0:
             _kinematics(w, nb, dt)
             if all_elastic:
-                _elastic_batch(w, nb)
+                elastic_batch(w, nb)
             else:
-                _materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf)
+                materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf)
         else:
-            _unstrained_rows(w, nb)
+            unstrained_rows(w, nb)
         _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear)
         for c in range(nb):
             k = k0 + c
             p = points[k]
-            if w[_KFAIL * BATCH + c] != 0.0:
+            if w[ROW_KFAIL * BATCH + c] != 0.0:
                 return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_VOLUME
             if dt > 0.0:
-                modulus = w[_MOD * BATCH + c]
+                modulus = w[ROW_MOD * BATCH + c]
                 if not (np.isfinite(modulus) and modulus > 0.0
-                        and np.isfinite(w[_S * BATCH + c] + w[(_S + 1) * BATCH + c])):
+                        and np.isfinite(w[ROW_S * BATCH + c] + w[(ROW_S + 1) * BATCH + c])):
                     return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_MATERIAL
-            if not w[_VOL * BATCH + c] > 0.0:
+            if not w[ROW_VOL * BATCH + c] > 0.0:
                 return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_VOLUME
-            if check_corners and w[_CERT * BATCH + c] == 0.0 and _corner_jacobian(x, cells, p) <= 0.0:
+            if check_corners and w[ROW_CERT * BATCH + c] == 0.0 and _corner_jacobian(x, cells, p) <= 0.0:
                 return e_int, e_hg, e_bv, dt_min, dt_point, p, FAIL_CORNER
             pu = numba.uint64(p)
             for i in range(6):
-                stress[pu, numba.uint64(i)] = _get(w, _S + i, c)
+                stress[pu, numba.uint64(i)] = lane_get(w, ROW_S + i, c)
             for i in range(13):
-                memory[pu, numba.uint64(i)] = _get(w, _MEM + i, c)
-            wave_modulus[pu] = _get(w, _MOD, c)
-            volume[pu] = _get(w, _VOL, c)
-            row = numba.uint64(_F * BATCH + c)
+                memory[pu, numba.uint64(i)] = lane_get(w, ROW_MEM + i, c)
+            wave_modulus[pu] = lane_get(w, ROW_MOD, c)
+            volume[pu] = lane_get(w, ROW_VOL, c)
+            row = numba.uint64(ROW_F * BATCH + c)
             step = numba.uint64(BATCH)
             step2 = numba.uint64(2 * BATCH)
             step3 = numba.uint64(3 * BATCH)
@@ -579,10 +585,10 @@ def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, v
                     fout[r, numba.uint64(2)] = w[row + step2]
                     row += step3
                     r += numba.uint64(1)
-            e_int += w[_DINT * BATCH + c]
-            e_hg += w[_POW * BATCH + c] * dt
-            e_bv += w[_DBV * BATCH + c]
-            dt_p = w[_DT * BATCH + c]
+            e_int += w[ROW_DINT * BATCH + c]
+            e_hg += w[ROW_POW * BATCH + c] * dt
+            e_bv += w[ROW_DBV * BATCH + c]
+            dt_p = w[ROW_DT * BATCH + c]
             if dt_p < dt_min:
                 dt_min = dt_p
                 dt_point = p
@@ -597,31 +603,31 @@ def hourglass_batch(points, k0, nb, cells, x, v, wave_modulus, cell_volume0, mem
     For RK / coupled points (their stress acts through the RK rows, not the cell): a gather, then
     :func:`hourglass_forces_batch`, the hourglass part of :func:`_forces_batch`. ``cell_volume0`` (nb,)
     are the cells' reference volumes. Results stay in ``w``: nodal forces
-    in rows _F, the mean power in _POW, the cell volume in _VOL, the viscous step limit in _DTHG and
-    the new generalised forces in _MEM (not written back here).
+    in rows ROW_F, the mean power in ROW_POW, the cell volume in ROW_VOL, the viscous step limit in ROW_DTHG and
+    the new generalised forces in ROW_MEM (not written back here).
     """
     _gather_nodes(points, k0, nb, cells, x, v, w)
     for c in range(nb):
         p = points[k0 + c]
         for i in range(12):
-            _set(w, _MEM + i, c, memory[p, i])
-        _set(w, _RHO, c, density[point_part[p]])
-        _set(w, _VOL0, c, cell_volume0[c])
-        _set(w, _MOD, c, wave_modulus[p])
+            lane_set(w, ROW_MEM + i, c, memory[p, i])
+        lane_set(w, ROW_RHO, c, density[point_part[p]])
+        lane_set(w, ROW_VOL0, c, cell_volume0[c])
+        lane_set(w, ROW_MOD, c, wave_modulus[p])
     hourglass_forces_batch(w, nb, hg_coefficient)
 
 
 @numba.njit(cache=True)
 def hourglass_cell_volume(w, lane):
     """The cell volume :func:`hourglass_batch` found for ``lane`` (m^3); not positive: no hourglass force."""
-    return _get(w, _VOL, lane)
+    return lane_get(w, ROW_VOL, lane)
 
 
 @numba.njit(cache=True)
 def hourglass_scatter(w, lane, cells, p, force, memory):
     """Add lane's hourglass forces of :func:`hourglass_batch` to the nodes of cell ``p`` and keep its new
     generalised forces in ``memory[p, :12]``; returns (mean hourglass power (W), viscous dt limit (s))."""
-    row = numba.uint64(_F * BATCH + lane)
+    row = numba.uint64(ROW_F * BATCH + lane)
     step = numba.uint64(BATCH)
     for node in range(8):
         n = cells[p, node]
@@ -630,8 +636,8 @@ def hourglass_scatter(w, lane, cells, p, force, memory):
         force[n, 2] += w[row + numba.uint64(2 * BATCH)]
         row += numba.uint64(3 * BATCH)
     for i in range(12):
-        memory[p, i] = _get(w, _MEM + i, lane)
-    return _get(w, _POW, lane), _get(w, _DTHG, lane)
+        memory[p, i] = lane_get(w, ROW_MEM + i, lane)
+    return lane_get(w, ROW_POW, lane), lane_get(w, ROW_DTHG, lane)
 
 
 @numba.njit(cache=True)

@@ -66,7 +66,8 @@ Choices the paper leaves open (the "why"s):
 
 Kernels take the tuples of :mod:`fecrk.elements.hex_fe`: ``geometry = (cells, x, v)``,
 ``state = (stress, history, wave_modulus, volume, volume0, memory)`` (see :mod:`fecrk.elements.hex_fe`),
-``materials = (point_part, kinds, params, density)``, ``controls = (dt, hourglass_coefficient, bulk_quadratic, bulk_linear, check_corners)``.
+``materials = (point_part, kinds, params, density)``,
+``controls = (dt, hourglass_coefficient, bulk_quadratic, bulk_linear, check_corners)``.
 """
 from __future__ import annotations
 
@@ -76,26 +77,28 @@ import numba
 import numpy as np
 
 from fecrk.elements.hex_ops import cbrt_s, det_inv_t, mat_mul_t, piola_t, volume_gradients
-from fecrk.elements.hex_fe import (FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE, FAIL_VOLUME)  # noqa: F401 (re-exported)
-from fecrk.elements.hex_fe import (_DBV, _DINT, _E, _F, _KFAIL, _LAM, _MEM, _MOD, _MU, _RHO, _S, _V, _VOL, _VOL0, _X, BATCH,
-                          SCRATCH_SIZE, _elastic_batch, _get, _ld3, _materials_batch, _set, _st3, _unstrained_rows,
-                          hourglass_batch, hourglass_cell_volume, hourglass_forces_batch, hourglass_scatter,
-                          bulk_pressure, point_time_step, rotate_stress_t, strain_and_rotation,
-                          stress_work_density, work_and_bulk_viscosity)
+from fecrk.elements.hex_fe import FAIL_CORNER, FAIL_MATERIAL, FAIL_MESSAGES, FAIL_NONE, FAIL_VOLUME  # noqa: F401
+from fecrk.elements.hex_fe import (BATCH, ROW_DBV, ROW_DINT, ROW_E, ROW_F, ROW_KFAIL, ROW_LAM, ROW_MEM, ROW_MOD,
+                                   ROW_MU, ROW_RHO, ROW_S, ROW_V, ROW_VOL, ROW_VOL0, ROW_X, SCRATCH_SIZE)
+from fecrk.elements.hex_fe import (bulk_pressure, elastic_batch, hourglass_batch, hourglass_cell_volume,
+                                   hourglass_forces_batch, hourglass_scatter, lane_get, lane_load3, lane_set,
+                                   lane_store3, materials_batch, point_time_step, rotate_stress_t,
+                                   strain_and_rotation, stress_work_density, unstrained_rows,
+                                   work_and_bulk_viscosity)
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.elastic import P_LAMBDA, P_MU
 from fecrk.materials.dispatch import material_update
 
 # Rows of the RK work array past the FE batch scratch (rows of BATCH doubles, as in fecrk.elements.hex_fe); the
-# 8-node batch path also uses the FE rows _X, _V (row entries' x and v), _S ... _F, _VOL, _KFAIL
-_RK0 = -(-SCRATCH_SIZE // BATCH)
-_D = _RK0           # 24 rows: dPsi/dX of row entry m, component i at _D + 3 m + i
-_FF = _D + 24       # 9 rows: end-of-step F (row major)
-_LG = _FF + 9       # 9 rows: mid-step velocity gradient L (row major)
-_JAC = _LG + 9      # end-of-step det F
-_G = _JAC + 1       # 9 rows: time-step sums g00 g11 g22 g01 g12 g02, l1, tr_d, and the cell's V0
+# 8-node batch path also uses the FE rows ROW_X, ROW_V (row entries' x and v), ROW_S ... ROW_F, ROW_VOL, ROW_KFAIL
+ROW_RK0 = -(-SCRATCH_SIZE // BATCH)
+ROW_DPSI = ROW_RK0           # 24 rows: dPsi/dX of row entry m, component i at ROW_DPSI + 3 m + i
+ROW_FEND = ROW_DPSI + 24       # 9 rows: end-of-step F (row major)
+ROW_LMID = ROW_FEND + 9       # 9 rows: mid-step velocity gradient L (row major)
+ROW_JAC = ROW_LMID + 9      # end-of-step det F
+ROW_STEP_SUMS = ROW_JAC + 1       # 9 rows: time-step sums g00 g11 g22 g01 g12 g02, l1, tr_d, and the cell's V0
 #: Scratch of one RK loop call (float64)
-RK_WORK_SIZE = (_G + 9) * BATCH
+RK_WORK_SIZE = (ROW_STEP_SUMS + 9) * BATCH
 #: Row length of the SIMD batch path (the trilinear-like rows of s <= 1.5 on regular grids)
 ROW8 = 8
 
@@ -345,21 +348,21 @@ def _rows8_gather(points, rows, jb, nb, offsets, nodes, dpsi_dX, volume0, x, v, 
         for m in range(ROW8):
             node = nodes[k0 + m]
             for i in range(3):
-                _set(w, _X + 3 * m + i, c, x[node, i])
-                _set(w, _V + 3 * m + i, c, v[node, i])
-                _set(w, _D + 3 * m + i, c, dpsi_dX[k0 + m, i])
+                lane_set(w, ROW_X + 3 * m + i, c, x[node, i])
+                lane_set(w, ROW_V + 3 * m + i, c, v[node, i])
+                lane_set(w, ROW_DPSI + 3 * m + i, c, dpsi_dX[k0 + m, i])
         for i in range(6):
-            _set(w, _S + i, c, stress[p, i])
-        _set(w, _MEM + 12, c, memory[p, 12])
+            lane_set(w, ROW_S + i, c, stress[p, i])
+        lane_set(w, ROW_MEM + 12, c, memory[p, 12])
         part = point_part[p]
-        _set(w, _RHO, c, density[part])
-        _set(w, _VOL0, c, volume0[k])
-        _set(w, _G + 8, c, volume0[k])
-        _set(w, _MOD, c, wave_modulus[p])
-        _set(w, _KFAIL, c, 0.0)
+        lane_set(w, ROW_RHO, c, density[part])
+        lane_set(w, ROW_VOL0, c, volume0[k])
+        lane_set(w, ROW_STEP_SUMS + 8, c, volume0[k])
+        lane_set(w, ROW_MOD, c, wave_modulus[p])
+        lane_set(w, ROW_KFAIL, c, 0.0)
         if kinds[part] == KIND_ELASTIC:
-            _set(w, _LAM, c, params[part, P_LAMBDA])
-            _set(w, _MU, c, params[part, P_MU])
+            lane_set(w, ROW_LAM, c, params[part, P_LAMBDA])
+            lane_set(w, ROW_MU, c, params[part, P_MU])
         else:
             all_elastic = False
     return all_elastic
@@ -370,9 +373,9 @@ def _pass1_entry(w, c, m, f, s):
     """Row entry m of pass 1: F += x_m (x) dPsi_m/dX, S += v_m (x) dPsi_m/dX (9-tuples, row major).
 
     Inlined by numba (``inline="always"``), so the batch loop stays one straight-line body for LLVM."""
-    d0, d1, d2 = _ld3(w, _D + 3 * m, c)
-    x0, x1, x2 = _ld3(w, _X + 3 * m, c)
-    v0, v1, v2 = _ld3(w, _V + 3 * m, c)
+    d0, d1, d2 = lane_load3(w, ROW_DPSI + 3 * m, c)
+    x0, x1, x2 = lane_load3(w, ROW_X + 3 * m, c)
+    v0, v1, v2 = lane_load3(w, ROW_V + 3 * m, c)
     return ((f[0] + x0 * d0, f[1] + x0 * d1, f[2] + x0 * d2, f[3] + x1 * d0, f[4] + x1 * d1, f[5] + x1 * d2,
              f[6] + x2 * d0, f[7] + x2 * d1, f[8] + x2 * d2),
             (s[0] + v0 * d0, s[1] + v0 * d1, s[2] + v0 * d2, s[3] + v1 * d0, s[4] + v1 * d1, s[5] + v1 * d2,
@@ -381,10 +384,10 @@ def _pass1_entry(w, c, m, f, s):
 
 @numba.njit(cache=True, inline="always")
 def _pass2_entry(w, c, m, P, a, g):
-    """Row entry m of pass 2: its force P dPsi_m/dX into rows _F, and u = dPsi_m/dX . F^-1 added to the
+    """Row entry m of pass 2: its force P dPsi_m/dX into rows ROW_F, and u = dPsi_m/dX . F^-1 added to the
     time-step sums ``g = (g00, g11, g22, g01, g12, g02, l1)``."""
-    d0, d1, d2 = _ld3(w, _D + 3 * m, c)
-    _st3(w, _F + 3 * m, c, P[0] * d0 + P[1] * d1 + P[2] * d2, P[3] * d0 + P[4] * d1 + P[5] * d2,
+    d0, d1, d2 = lane_load3(w, ROW_DPSI + 3 * m, c)
+    lane_store3(w, ROW_F + 3 * m, c, P[0] * d0 + P[1] * d1 + P[2] * d2, P[3] * d0 + P[4] * d1 + P[5] * d2,
          P[6] * d0 + P[7] * d1 + P[8] * d2)
     u0 = d0 * a[0] + d1 * a[3] + d2 * a[6]
     u1 = d0 * a[1] + d1 * a[4] + d2 * a[7]
@@ -412,40 +415,40 @@ def _rows8_kinematics(w, nb, dt):
         acc = _pass1_entry(w, c, 7, acc[0], acc[1])
         f00, f01, f02, f10, f11, f12, f20, f21, f22 = acc[0]
         s00, s01, s02, s10, s11, s12, s20, s21, s22 = acc[1]
-        _st3(w, _FF, c, f00, f01, f02)
-        _st3(w, _FF + 3, c, f10, f11, f12)
-        _st3(w, _FF + 6, c, f20, f21, f22)
+        lane_store3(w, ROW_FEND, c, f00, f01, f02)
+        lane_store3(w, ROW_FEND + 3, c, f10, f11, f12)
+        lane_store3(w, ROW_FEND + 6, c, f20, f21, f22)
         # F_mid^-1 by the adjugate (branch free: zeros when J_mid <= 0, a flagged point), L = S F_mid^-1
         j_mid, a = det_inv_t(f00 - half * s00, f01 - half * s01, f02 - half * s02,
                              f10 - half * s10, f11 - half * s11, f12 - half * s12,
                              f20 - half * s20, f21 - half * s21, f22 - half * s22)
         L00, L01, L02, L10, L11, L12, L20, L21, L22 = mat_mul_t(acc[1], a)
-        _st3(w, _LG, c, L00, L01, L02)
-        _st3(w, _LG + 3, c, L10, L11, L12)
-        _st3(w, _LG + 6, c, L20, L21, L22)
+        lane_store3(w, ROW_LMID, c, L00, L01, L02)
+        lane_store3(w, ROW_LMID + 3, c, L10, L11, L12)
+        lane_store3(w, ROW_LMID + 6, c, L20, L21, L22)
         # J_mid > 0 exactly when J_mid V0 > 0 (V0 > 0): the same failure flag as the loop's
-        strain_and_rotation(w, c, (L00, L01, L02, L10, L11, L12, L20, L21, L22), dt, j_mid * _get(w, _VOL0, c))
+        strain_and_rotation(w, c, (L00, L01, L02, L10, L11, L12, L20, L21, L22), dt, j_mid * lane_get(w, ROW_VOL0, c))
 
 
 @numba.njit(cache=True, error_model="numpy")
 def _rows8_forces(w, nb, dt, bulk_quadratic, bulk_linear):
     """SIMD: work and bulk viscosity, end-of-step J and F^-1, P = J V0 (sigma - qI) F^-T, the row forces
-    P dPsi/dX into rows _F and the time-step sums of g = dPsi/dX . F^-1 (pass 2 of the scalar loop)."""
+    P dPsi/dX into rows ROW_F and the time-step sums of g = dPsi/dX . F^-1 (pass 2 of the scalar loop)."""
     for c in range(nb):
-        v0 = _get(w, _VOL0, c)
-        s0, s1, s2 = _ld3(w, _S, c)
-        s3, s4, s5 = _ld3(w, _S + 3, c)
+        v0 = lane_get(w, ROW_VOL0, c)
+        s0, s1, s2 = lane_load3(w, ROW_S, c)
+        s3, s4, s5 = lane_load3(w, ROW_S + 3, c)
         q, tr_d, d_int, d_bv = work_and_bulk_viscosity(w, c, dt, bulk_quadratic, bulk_linear)
-        _set(w, _DINT, c, d_int)
-        _set(w, _DBV, c, d_bv)
+        lane_set(w, ROW_DINT, c, d_int)
+        lane_set(w, ROW_DBV, c, d_bv)
         # end of step: J and F^-1 (branch free, as above), P = J V0 (sigma - qI) F^-T
-        f00, f01, f02 = _ld3(w, _FF, c)
-        f10, f11, f12 = _ld3(w, _FF + 3, c)
-        f20, f21, f22 = _ld3(w, _FF + 6, c)
+        f00, f01, f02 = lane_load3(w, ROW_FEND, c)
+        f10, f11, f12 = lane_load3(w, ROW_FEND + 3, c)
+        f20, f21, f22 = lane_load3(w, ROW_FEND + 6, c)
         jac, a = det_inv_t(f00, f01, f02, f10, f11, f12, f20, f21, f22)
         vol = jac * v0
-        _set(w, _JAC, c, jac)
-        _set(w, _VOL, c, vol)
+        lane_set(w, ROW_JAC, c, jac)
+        lane_set(w, ROW_VOL, c, vol)
         P = piola_t((s0 - q) * vol, (s1 - q) * vol, (s2 - q) * vol, s3 * vol, s4 * vol, s5 * vol, a)
         g = _pass2_entry(w, c, 0, P, a, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
         g = _pass2_entry(w, c, 1, P, a, g)
@@ -456,10 +459,10 @@ def _rows8_forces(w, nb, dt, bulk_quadratic, bulk_linear):
         g = _pass2_entry(w, c, 6, P, a, g)
         g = _pass2_entry(w, c, 7, P, a, g)
         g00, g11, g22, g01, g12, g02, l1 = g
-        _st3(w, _G, c, g00, g11, g22)
-        _st3(w, _G + 3, c, g01, g12, g02)
-        _set(w, _G + 6, c, l1)
-        _set(w, _G + 7, c, tr_d)
+        lane_store3(w, ROW_STEP_SUMS, c, g00, g11, g22)
+        lane_store3(w, ROW_STEP_SUMS + 3, c, g01, g12, g02)
+        lane_set(w, ROW_STEP_SUMS + 6, c, l1)
+        lane_set(w, ROW_STEP_SUMS + 7, c, tr_d)
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -483,7 +486,7 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
     dt_min = np.inf
     dt_point = -1
     w = work
-    g_rows = work[_G * BATCH:]          # per lane: g00 g11 g22 g01 g12 g02 l1 tr_d and the cell's V0
+    g_rows = work[ROW_STEP_SUMS * BATCH:]          # per lane: g00 g11 g22 g01 g12 g02 l1 tr_d and the cell's V0
     sbuf = work[SCRATCH_SIZE - 12:SCRATCH_SIZE - 6]     # the FE scratch's material buffers
     dbuf = work[SCRATCH_SIZE - 6:SCRATCH_SIZE]
     for jb in range(start, stop, BATCH):
@@ -499,45 +502,45 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
             _rows8_kinematics(w, nb, dt)
             if dt > 0.0:
                 if all_elastic:
-                    _elastic_batch(w, nb)
+                    elastic_batch(w, nb)
                 else:
-                    _materials_batch(points, jb, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf)
+                    materials_batch(points, jb, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf)
             else:
-                _unstrained_rows(w, nb)
+                unstrained_rows(w, nb)
             _rows8_forces(w, nb, dt, bulk_quadratic, bulk_linear)
             for lane in range(nb):
                 j = jb + lane
                 p = points[j]
-                if _get(w, _KFAIL, lane) != 0.0:
+                if lane_get(w, ROW_KFAIL, lane) != 0.0:
                     fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
                     break
                 if dt > 0.0:
                     for i in range(3):
                         for jj in range(3):
-                            grad_v[i, jj] = _get(w, _LG + 3 * i + jj, lane)
+                            grad_v[i, jj] = lane_get(w, ROW_LMID + 3 * i + jj, lane)
                     for i in range(6):
-                        deps[i] = _get(w, _E + i, lane)
-                    modulus = _get(w, _MOD, lane)
+                        deps[i] = lane_get(w, ROW_E + i, lane)
+                    modulus = lane_get(w, ROW_MOD, lane)
                     if not (np.isfinite(modulus) and modulus > 0.0
-                            and np.isfinite(_get(w, _S, lane) + _get(w, _S + 1, lane))):
+                            and np.isfinite(lane_get(w, ROW_S, lane) + lane_get(w, ROW_S + 1, lane))):
                         fail_point, fail_code, n_ok = p, FAIL_MATERIAL, lane
                         break
-                if not _get(w, _JAC, lane) > 0.0:
+                if not lane_get(w, ROW_JAC, lane) > 0.0:
                     fail_point, fail_code, n_ok = p, FAIL_RK_JACOBIAN, lane
                     break
                 for i in range(6):
-                    stress[p, i] = _get(w, _S + i, lane)
-                wave_modulus[p] = _get(w, _MOD, lane)
-                memory[p, 12] = _get(w, _MEM + 12, lane)
-                volume[p] = _get(w, _VOL, lane)
+                    stress[p, i] = lane_get(w, ROW_S + i, lane)
+                wave_modulus[p] = lane_get(w, ROW_MOD, lane)
+                memory[p, 12] = lane_get(w, ROW_MEM + 12, lane)
+                volume[p] = lane_get(w, ROW_VOL, lane)
                 k0 = offsets[rows[j]]
                 for m in range(ROW8):
                     node = nodes[k0 + m]
-                    force[node, 0] += _get(w, _F + 3 * m, lane)
-                    force[node, 1] += _get(w, _F + 3 * m + 1, lane)
-                    force[node, 2] += _get(w, _F + 3 * m + 2, lane)
-                e_int += _get(w, _DINT, lane)
-                e_bv += _get(w, _DBV, lane)
+                    force[node, 0] += lane_get(w, ROW_F + 3 * m, lane)
+                    force[node, 1] += lane_get(w, ROW_F + 3 * m + 1, lane)
+                    force[node, 2] += lane_get(w, ROW_F + 3 * m + 2, lane)
+                e_int += lane_get(w, ROW_DINT, lane)
+                e_bv += lane_get(w, ROW_DBV, lane)
         else:
             # ---- otherwise per point: rows, stress update, Piola forces (scalar: rows differ in length)
             for lane in range(nb):
@@ -655,11 +658,11 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
         # force phase with zero stress (the same Walsh-form arithmetic, see fecrk.elements.hex_fe.hourglass_batch)
         if hg_coefficient > 0.0 and n_ok > 0:
             if row8 and _rows_are_cells(points, rows, jb, n_ok, offsets, nodes, cells):
-                # rows _X, _V already hold the cells' vertices (rows in cell order, see _cell_order)
+                # rows ROW_X, ROW_V already hold the cells' vertices (rows in cell order, see _cell_order)
                 for lane in range(n_ok):
                     p = points[jb + lane]
                     for i in range(12):
-                        _set(w, _MEM + i, lane, memory[p, i])
+                        lane_set(w, ROW_MEM + i, lane, memory[p, i])
                 hourglass_forces_batch(w, n_ok, hg_coefficient)
             else:
                 hourglass_batch(points, jb, n_ok, cells, x, v, wave_modulus, g_rows[8 * BATCH:9 * BATCH], memory,
