@@ -50,7 +50,7 @@ def run(x, v, cells, stress, dt, hg, lam=LAM, mu=MU, check_corners=True, paralle
         out = hex_fe.fe_forces_parallel(pts, (cells, x, v), st, mats, ctrl, f, np.zeros((n_pts, 8, 3)), off, ent, 3,
                                         np.empty((3, hex_fe.SCRATCH_SIZE)), np.empty((3, 7)))
     else:
-        out = hex_fe.fe_forces_serial(pts, (cells, x, v), st, mats, ctrl, f)
+        out = hex_fe.fe_forces(pts, (cells, x, v), st, mats, ctrl, f, np.empty(hex_fe.SCRATCH_SIZE))
     return f, st[0], out, st[2], st[3]
 
 
@@ -110,7 +110,7 @@ def rel(a, b):
 # off, so f = sum over cells of B^T sigma at the end-of-step geometry.
 
 def kernel_fe_forces(x, v, cells, stress0, dt):
-    """fecrk's SIMD kernel (fe_forces_serial, scattering)."""
+    """fecrk's SIMD kernel (fe_forces, scattering)."""
     f, s, out, _, _ = run(x, v, cells, stress0, dt, 0.0, bulk_quadratic=0.0, bulk_linear=0.0)
     assert out[6] == hex_fe.FAIL_NONE
     return f, s

@@ -1,5 +1,5 @@
 """The FE force kernel fecrk.elements.hex_fe: its SIMD batches against plain numpy references, the loop
-variants (serial scatter, point blocks, threaded, the flat production entry point fe_forces_flat), failure
+variants (the production scatter fe_forces, point blocks, threaded), failure
 codes, and its internal force against DOLFINx's own assembly on distorted hexahedra.
 
 Operators of fecrk.elements.hex_ops are tested in tests/test_hex_ops.py; the shared meshes, references
@@ -272,8 +272,8 @@ def test_elastic_fast_path_equals_material_dispatch():
               np.zeros(nc), np.zeros((nc, 13)))
         mats = (part, np.array([0, 1], dtype=np.int64), params, np.array([RHO, RHO]))
         f = np.zeros_like(x)
-        out = hex_fe.fe_forces_serial(np.arange(nc, dtype=np.int64), (cells, x, v), st, mats,
-                                      (1e-7, 0.1, 1.5, 0.06, True), f)
+        out = hex_fe.fe_forces(np.arange(nc, dtype=np.int64), (cells, x, v), st, mats,
+                               (1e-7, 0.1, 1.5, 0.06, True), f, np.empty(hex_fe.SCRATCH_SIZE))
         assert out[6] == hex_fe.FAIL_NONE
         results.append(st)
     elastic = np.arange(nc) != 10
@@ -297,7 +297,7 @@ SHEAR_STRETCH = np.array([[1.3, 0.4, 0.2], [0.1, 0.7, -0.3], [0.0, 0.25, 1.1]])
 
 
 def fecrk_internal_force(md, stress):
-    """f_int of fecrk's production FE entry point (fe_forces_flat) at dt = 0, hourglass control and bulk
+    """f_int of fecrk's production FE entry point (fe_forces) at dt = 0, hourglass control and bulk
     viscosity off, into a DOLFINx vector reverse- and forward-scattered as the solver does; returns
     (force (num_nodes, 3), force before the scatter). Also checks that dt = 0 leaves the stress alone."""
     nc = md.num_cells
@@ -307,8 +307,8 @@ def fecrk_internal_force(md, stress):
     fn = compat.function(md.V, "force")
     force = fn.x.array.reshape(-1, 3)
     v = np.random.default_rng(3).standard_normal(md.X.shape)      # acts through nothing at dt = 0, hg = 0
-    out = hex_fe.fe_forces_flat(np.arange(nc, dtype=np.int64), md.cells, md.X.copy(), v, *state, *mats, 0.0, 0.0,
-                                0.0, 0.0, True, force, np.empty(hex_fe.SCRATCH_SIZE))
+    out = hex_fe.fe_forces(np.arange(nc, dtype=np.int64), (md.cells, md.X.copy(), v), state, mats,
+                           (0.0, 0.0, 0.0, 0.0, True), force, np.empty(hex_fe.SCRATCH_SIZE))
     assert out[6] == hex_fe.FAIL_NONE, hex_fe.FAIL_MESSAGES.get(out[6])
     assert np.array_equal(s, stress)
     local = force.copy()
@@ -429,11 +429,12 @@ def _materials(material, nc):
 
 @pytest.mark.parametrize("subset", [False, True])
 @pytest.mark.parametrize("material", ["elastic", "kcc", "mixed"])
-def test_flat_entry_point_equals_serial_bit_for_bit(material, subset):
-    """fe_forces_flat (what the solver calls) against fe_forces_serial with the tuple arguments: the same
-    forces, state and returned tuple, bit for bit, over four calls (the solver's first call at dt = 0,
-    then three compressive steps, hourglass control and bulk viscosity on), with a scratch that starts
-    as NaN and is reused between calls."""
+def test_scatter_entry_point_equals_point_blocks_bit_for_bit(material, subset):
+    """fe_forces (what the solver calls: scatter into the node forces, caller-owned scratch) against
+    fe_forces_blocks (each point's 8 nodal forces apart, summed here in point order): the same forces,
+    state and returned tuple, bit for bit, over four calls (the solver's first call at dt = 0, then three
+    compressive steps, hourglass control and bulk viscosity on), with a scratch that starts as NaN and
+    is reused between calls."""
     rng = np.random.default_rng(17)
     X, cells = box(5, 0.01)                       # 125 cells: 15 SIMD batches and one of 5
     nc = cells.shape[0]
@@ -452,10 +453,14 @@ def test_flat_entry_point_equals_serial_bit_for_bit(material, subset):
     for call, dt in enumerate((0.0, 2e-7, 2e-7, 1e-7)):
         x = x + dt * v
         ctrl = (dt, 0.1, 1.5, 0.06, True)
+        blocks = np.zeros((points.size, 8, 3))
+        out_serial = hex_fe.fe_forces_blocks(points, (cells, x, v), state["serial"], mats, ctrl, blocks)
         f_serial = np.zeros_like(x)
-        out_serial = hex_fe.fe_forces_serial(points, (cells, x, v), state["serial"], mats, ctrl, f_serial)
+        for k, p in enumerate(points):             # the scatter's order: point by point, node by node
+            for a in range(8):
+                f_serial[cells[p, a]] += blocks[k, a]
         f_flat = np.zeros_like(x)
-        out_flat = hex_fe.fe_forces_flat(points, cells, x, v, *state["flat"], *mats, *ctrl, f_flat, scratch)
+        out_flat = hex_fe.fe_forces(points, (cells, x, v), state["flat"], mats, ctrl, f_flat, scratch)
         assert out_serial[6] == hex_fe.FAIL_NONE
         assert out_flat == out_serial
         assert np.array_equal(f_flat, f_serial)

@@ -23,6 +23,12 @@ MAT = LinearElastic(density=2400.0, youngs_modulus=30e9, poissons_ratio=0.2)
 # The SIMD batch path of 8-node rows against the point-by-point loop
 # --------------------------------------------------------------------------------------------------
 
+
+def rk_loop(points, rows, geometry, tables, state, materials, controls, force, simd_rows=True):
+    """hex_rk.rk_forces with a fresh scratch (the solver reuses one)."""
+    return hex_rk.rk_forces(points, rows, geometry, tables, state, materials, controls, force,
+                            hex_rk.make_rk_scratch(), simd_rows)
+
 def kcc_materials(num_cells):
     from fecrk.materials.kcc import KCCConcrete
     mat = KCCConcrete.from_fc(40e6)
@@ -31,14 +37,14 @@ def kcc_materials(num_cells):
 
 
 def both_paths(tables, cells, x, v, state, mats, ctrl, rows=None):
-    """rk_forces_serial with and without the SIMD row path on copies of ``state``: (returns, forces, states)."""
+    """rk_forces with and without the SIMD row path on copies of ``state``: (returns, forces, states)."""
     points = np.arange(len(cells))
     rows = points if rows is None else rows
     out = []
     for simd in (True, False):
         st = tuple(a.copy() for a in state)
         force = np.zeros_like(x)
-        res = hex_rk.rk_forces_serial(points, rows, (cells, x, v), tables, st, mats, ctrl, force, simd)
+        res = rk_loop(points, rows, (cells, x, v), tables, st, mats, ctrl, force, simd)
         out.append((res, force, st))
     return out
 
@@ -283,7 +289,7 @@ def test_loop_step_is_the_exact_minimum_over_points():
                                hex_rk.make_rk_scratch(), np.zeros_like(X))
             singles.append(out[3])
         st = tuple(a.copy() for a in state)
-        out = hex_rk.rk_forces_serial(points, points, (cells, x, v), tables, st, make_materials(nc), ctrl,
+        out = rk_loop(points, points, (cells, x, v), tables, st, make_materials(nc), ctrl,
                                    np.zeros_like(X))
         assert out[6] == hex_fe.FAIL_NONE
         assert out[3] == min(singles) and out[4] == int(np.argmin(singles))
@@ -376,7 +382,7 @@ def test_patch_linear_velocity_gives_exact_gradient(support, R):
     for k, p in enumerate(points):
         out = hex_rk.rk_point(p, k, geometry, tables, state, mats, controls(dt), scratch, force)
         assert out[4] == hex_rk.FAIL_NONE
-        L, deps = scratch[2], scratch[3]
+        L, deps = scratch[0], scratch[1]
         worst = max(worst, np.abs(L - A_GEN).max() / np.abs(A_GEN).max())
         np.testing.assert_allclose(deps, voigt(0.5 * (A_GEN + A_GEN.T)) * dt, rtol=0,
                                    atol=1e-12 * np.abs(A_GEN).max() * dt)
@@ -395,7 +401,7 @@ def test_constant_stress_forces_are_linearly_consistent(support, R):
     for x in (X, warp(X)):
         state = make_state(nc, sigma0)
         force = np.zeros_like(X)
-        out = hex_rk.rk_forces_serial(points, points, (cells, x, np.zeros_like(X)), tables, state,
+        out = rk_loop(points, points, (cells, x, np.zeros_like(X)), tables, state,
                                    make_materials(nc), controls(0.0), force)
         assert out[6] == hex_rk.FAIL_NONE and out[5] == -1
         vol = state[3].sum()
@@ -439,7 +445,7 @@ def fe_and_rk(X, cells, x, v, dt, stress0, support=1.01, hourglass=0.1, bq=1.5, 
         deps_fe = hooke_strain_increment(st_fe, p, s_before, lam, mu, geometry, dt)
         f_rk = np.zeros_like(X)
         out_rk = hex_rk.rk_point(p, p, geometry, tables, st_rk, mats, ctrl, scratch_rk, f_rk)
-        res.append((out_fe, out_rk, f_fe, f_rk, deps_fe, scratch_rk[3].copy()))
+        res.append((out_fe, out_rk, f_fe, f_rk, deps_fe, scratch_rk[1].copy()))
     return res, st_fe, st_rk, tables
 
 
@@ -545,7 +551,7 @@ def test_rigid_rotation_gives_zero_strain_and_rotates_prestress(support, R):
         out = hex_rk.rk_point(p, p, (cells, x_new, v), tables, state, make_materials(nc), controls(dt),
                            scratch, force)
         assert out[4] == hex_rk.FAIL_NONE
-        assert np.abs(scratch[3]).max() < 1e-12
+        assert np.abs(scratch[1]).max() < 1e-12
         err = max(err, np.abs(state[0][p] - expected).max() / np.abs(SIGMA0).max())
         assert abs(out[0]) < 1e-12 * np.abs(SIGMA0).max() * state[3][p]
     print(f"rotation 0.6 rad, s = {support}, R = {R}: max |sigma - Q sigma0 Q^T| / |sigma0| = {err:.1e}")
@@ -599,7 +605,7 @@ def test_inverted_point_returns_failure_code_not_nan():
     x = X.copy()
     x[:, 2] *= -1.0   # mirror: det F = -1 everywhere
     force = np.zeros_like(X)
-    out = hex_rk.rk_forces_serial(points, points, (cells, x, np.zeros_like(X)), tables, make_state(nc),
+    out = rk_loop(points, points, (cells, x, np.zeros_like(X)), tables, make_state(nc),
                                make_materials(nc), controls(1e-6), force)
     assert out[6] == hex_rk.FAIL_RK_JACOBIAN and out[5] == 0
     assert np.all(np.isfinite(force)) and np.abs(force).max() == 0.0
@@ -610,14 +616,14 @@ def test_inverted_point_returns_failure_code_not_nan():
     v = np.zeros_like(X)
     bad = 13
     x[cells[bad]] = X[cells[bad]].mean(axis=0) - 2.0 * (X[cells[bad]] - X[cells[bad]].mean(axis=0))
-    out = hex_rk.rk_forces_serial(points, points, (cells, x, v), tables, make_state(nc, SIGMA0),
+    out = rk_loop(points, points, (cells, x, v), tables, make_state(nc, SIGMA0),
                                make_materials(nc), controls(1e-6), np.zeros_like(X))
     assert out[5] == bad and out[6] == hex_rk.FAIL_RK_JACOBIAN
     # a non-finite material response is FAIL_MATERIAL (geometry fine, stress state poisoned)
     state = make_state(nc)
     state[0][4, 1] = np.nan
     force = np.zeros_like(X)
-    out = hex_rk.rk_forces_serial(points, points, (cells, X, np.zeros_like(X)), tables, state,
+    out = rk_loop(points, points, (cells, X, np.zeros_like(X)), tables, state,
                                make_materials(nc), controls(1e-6), force)
     assert out[6] == hex_rk.FAIL_MATERIAL and out[5] == 4
     assert np.all(np.isfinite(force))
@@ -664,7 +670,7 @@ def test_time_step_estimate_against_assembled_eigenvalue(jitter):
     ratios = {}
     for support in (1.01, 1.6, 2.0):
         tables = point_tables(X, cells, points, support)
-        out = hex_rk.rk_forces_serial(points, points, (cells, X.copy(), np.zeros_like(X)), tables,
+        out = rk_loop(points, points, (cells, X.copy(), np.zeros_like(X)), tables,
                                    make_state(nc), make_materials(nc), controls(0.0), np.zeros_like(X))
         ratios[support] = critical_dt(X, cells, tables, points) / out[3]
     print(f"jitter {jitter}: dt_crit / min dt_p = " + ", ".join(f"s={s}: {r:.3f}" for s, r in ratios.items()))
@@ -673,7 +679,7 @@ def test_time_step_estimate_against_assembled_eigenvalue(jitter):
     if jitter == 0.0:
         # regular grid at s = 1.01: exactly FE's dt = h / c
         tables = point_tables(X, cells, points, 1.01)
-        out = hex_rk.rk_forces_serial(points, points, (cells, X.copy(), np.zeros_like(X)), tables,
+        out = rk_loop(points, points, (cells, X.copy(), np.zeros_like(X)), tables,
                                    make_state(nc), make_materials(nc), controls(0.0), np.zeros_like(X))
         assert out[3] == pytest.approx(1.0 / c, rel=1e-13)
 
@@ -814,8 +820,8 @@ def test_kernel_matches_numpy_reference_on_distorted_cell(R):
     tol = 1e-12
     np.testing.assert_allclose(force, f_ref, rtol=0, atol=tol * np.abs(f_ref).max())
     np.testing.assert_allclose(state[0][p], s_ref, rtol=0, atol=tol * np.abs(s_ref).max())
-    np.testing.assert_allclose(scratch[2], L_ref, rtol=0, atol=tol * np.abs(L_ref).max())
-    np.testing.assert_allclose(scratch[3], e_ref, rtol=0, atol=tol * np.abs(e_ref).max())
+    np.testing.assert_allclose(scratch[0], L_ref, rtol=0, atol=tol * np.abs(L_ref).max())
+    np.testing.assert_allclose(scratch[1], e_ref, rtol=0, atol=tol * np.abs(e_ref).max())
     assert state[3][p] == pytest.approx(vol_ref, rel=tol)
     for a, b in zip(out[:4], ret_ref):
         assert a == pytest.approx(b, rel=tol)

@@ -81,9 +81,10 @@ def kernel_forces(cells, x, points, fe_points, tables, stress):
     ctrl = (0.0, 0.0, 0.0, 0.0, False)
     force = np.zeros_like(x)
     geometry = (cells, x, np.zeros_like(x))
-    out = hex_fe.fe_forces_serial(fe_points, geometry, state, mats, ctrl, force)
+    out = hex_fe.fe_forces(fe_points, geometry, state, mats, ctrl, force, np.empty(hex_fe.SCRATCH_SIZE))
     assert out[6] == hex_fe.FAIL_NONE
-    out = hex_rk.rk_forces_serial(points, np.arange(len(points)), geometry, tables, state, mats, ctrl, force)
+    out = hex_rk.rk_forces(points, np.arange(len(points)), geometry, tables, state, mats, ctrl, force,
+                           hex_rk.make_rk_scratch())
     assert out[6] == hex_rk.FAIL_NONE
     return force
 

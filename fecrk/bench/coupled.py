@@ -65,21 +65,21 @@ def kernel_costs(solver, reps: int = 200) -> dict:
     of a real step. Returns ``fe_kernel_ns_per_point``, ``rk_kernel_ns_per_point`` and their ratio.
     """
     from fecrk.elements import hex_fe
-    from fecrk.elements.hex_rk import RK_WORK_SIZE, rk_forces_flat
+    from fecrk.elements.hex_rk import make_rk_scratch, rk_forces
     rk = solver.contributor("hex-rk")
     points = rk.points
     if points.size == 0:
         return {}
     pristine = [a.copy() for a in solver.state.kernel_tuple()]
-    work = [a.copy() for a in pristine]
-    cells, x, v, force = solver.mesh.cells, solver.x, solver.v, np.zeros_like(solver.force)
+    work = tuple(a.copy() for a in pristine)
+    geometry = (solver.mesh.cells, solver.x, solver.v)
+    force = np.zeros_like(solver.force)
     mats = solver.state.materials()
     o = solver.options
-    dt, hg, bq, bl = float(solver.dt_prev), float(o.hourglass), float(o.bulk_quadratic), float(o.bulk_linear)
-    offsets, nodes, _, dpsi_dX, volume0 = rk.tables
-    grad_v, deps = np.zeros((3, 3)), np.zeros(6)
-    rk_work = np.empty(RK_WORK_SIZE)
+    controls = (float(solver.dt_prev), float(o.hourglass), float(o.bulk_quadratic), float(o.bulk_linear),
+                bool(o.check_corners))
     fe_scratch = np.empty(hex_fe.SCRATCH_SIZE)
+    rk_scratch = make_rk_scratch()
 
     def restore():
         for w, p in zip(work, pristine):
@@ -87,13 +87,11 @@ def kernel_costs(solver, reps: int = 200) -> dict:
 
     def fe_pass():
         restore()
-        hex_fe.fe_forces_flat(points, cells, x, v, *work, *mats, dt, hg, bq, bl, bool(o.check_corners), force,
-                              fe_scratch)
+        hex_fe.fe_forces(points, geometry, work, mats, controls, force, fe_scratch)
 
     def rk_pass():
         restore()
-        rk_forces_flat(points, rk.rows, cells, x, v, offsets, nodes, dpsi_dX, volume0, *work[:4], work[5], *mats,
-                       dt, hg, bq, bl, force, grad_v, deps, rk_work)
+        rk_forces(points, rk.rows, geometry, rk.tables, work, mats, controls[:4] + (False,), force, rk_scratch)
 
     def best_of(fn):
         fn()

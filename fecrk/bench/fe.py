@@ -154,6 +154,7 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
     geometry = (md.cells, s.x, s.v)
     st = s.state.kernel_tuple()
     mats = s.state.materials()
+    scratch = np.empty(hex_fe.SCRATCH_SIZE)
     dt = s.dt_prev
     o = s.options
     controls = (dt, o.hourglass, o.bulk_quadratic, o.bulk_linear, o.check_corners)
@@ -164,7 +165,7 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
 
         def call():
             s.force[:] = 0.0
-            hex_fe.fe_forces_serial(s.state.fe_points, geometry, st, mats, ctrl, s.force)
+            hex_fe.fe_forces(s.state.fe_points, geometry, st, mats, ctrl, s.force, scratch)
         out[label + "_ns_per_element"] = _best(call, repeat) / n_cells * 1e9
         st[0][:] = stress0
     x0, v0 = s.x.copy(), s.v.copy()

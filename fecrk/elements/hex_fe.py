@@ -328,7 +328,7 @@ def materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, s
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
+def _forces_batch(w, nb, dt, hourglass, bulk_quadratic, bulk_linear):
     """SIMD: work increments and bulk viscosity, end-of-step geometry, FB hourglass forces, nodal forces,
     the Jacobian bound and the point's stable time step."""
     for c in range(nb):
@@ -356,7 +356,7 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
         m02 = s5
         m20 = m02
         power, dt_hg = _hourglass_nodal(w, c, (A1, A2, A3, A4, A5, A6, A7), (B1, B2, B3, B4, B5, B6, B7),
-                                        (G1, G2, G3, G4, G5, G6), vol, rho, v0, c_wave, hg_coefficient,
+                                        (G1, G2, G3, G4, G5, G6), vol, rho, v0, c_wave, hourglass,
                                         (m00, m01, m02, m10, m11, m12, m20, m21, m22))
         # stable step: L = V / A_max
         length = vol / max_face_area_i(A1, A2, A3, A4, A5, A6)
@@ -372,7 +372,7 @@ def _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def hourglass_forces_batch(w, nb, hg_coefficient):
+def hourglass_forces_batch(w, nb, hourglass):
     """SIMD: the FB viscous hourglass forces alone of the cells in rows ROW_X, ROW_V (an RK point's cell: its
     stress acts through the RK row). Rows ROW_F get the nodal forces, ROW_MEM the new generalised forces, ROW_VOL
     the cell volume, ROW_POW the mean power and ROW_DTHG the viscous step limit. The arithmetic of
@@ -385,7 +385,7 @@ def hourglass_forces_batch(w, nb, hg_coefficient):
         c_wave = np.sqrt(lane_get(w, ROW_MOD, c) / rho)
         power, dt_hg = _hourglass_nodal(w, c, (A1, A2, A3, A4, A5, A6, A7), (B1, B2, B3, B4, B5, B6, B7),
                                         (G1, G2, G3, G4, G5, G6), vol, rho, lane_get(w, ROW_VOL0, c), c_wave,
-                                        hg_coefficient,
+                                        hourglass,
                                         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
         lane_set(w, ROW_VOL, c, vol)
         lane_set(w, ROW_POW, c, power)
@@ -393,7 +393,7 @@ def hourglass_forces_batch(w, nb, hg_coefficient):
 
 
 @numba.njit(cache=True, inline="always")
-def _hourglass_nodal(w, c, A, B, G, vol, rho, v0, c_wave, hg_coefficient, M):
+def _hourglass_nodal(w, c, A, B, G, vol, rho, v0, c_wave, hourglass, M):
     """FB viscous hourglass forces of cell lane ``c`` and its nodal forces, the inverse transform of
     F_k = M G_k (+ a_h q_k for k >= 4) with M = (the given M) - (a_h / V) sum_k q_k (x) A_k, into rows ROW_F.
 
@@ -411,7 +411,7 @@ def _hourglass_nodal(w, c, A, B, G, vol, rho, v0, c_wave, hg_coefficient, M):
     L0, L1, L2 = velocity_gradient_i(B1, B2, B3, B4, B5, B6, G1, G2, G3, G4, G5, G6, vol)
     rho_cur = rho * v0 / vol if v0 > 0.0 else rho
     vol_length = cbrt_s(vol)
-    a_h = 0.25 * hg_coefficient * rho_cur * c_wave * (vol_length * vol_length)
+    a_h = 0.25 * hourglass * rho_cur * c_wave * (vol_length * vol_length)
     h = a_h / vol
     q4 = _hourglass_rate(A4, B4, L0, L1, L2)
     q5 = _hourglass_rate(A5, B5, L0, L1, L2)
@@ -506,9 +506,7 @@ def _corner_jacobian(x, cells, p):
 
 
 @numba.njit(cache=True)
-def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, volume, volume0, memory,
-              point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners,
-              fout, scatter, w):
+def _fe_range(points, start, stop, geometry, state, materials, controls, fout, scatter, w):
     """The FE point loop over ``points[start:stop]`` in SIMD batches of :data:`BATCH` cells.
 
     Per point: the mid-step velocity gradient, Hughes-Winget rotation, material update, bulk
@@ -525,6 +523,10 @@ def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, v
     Failures are reported for the first failing point in the order of ``points``; points before it
     are fully updated. Returns (e_int, e_hourglass, e_bulk, dt_min, dt_point, fail_point, fail_code).
     """
+    cells, x, v = geometry
+    stress, history, wave_modulus, volume, volume0, memory = state
+    point_part, kinds, params, density = materials
+    dt, hourglass, bulk_quadratic, bulk_linear, check_corners = controls
     sbuf = w[MATERIAL_BUFFER:MATERIAL_BUFFER + 6]           # views: the loop allocates nothing
     dbuf = w[MATERIAL_BUFFER + 6:MATERIAL_BUFFER + 12]
     e_int = 0.0
@@ -544,7 +546,7 @@ def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, v
                 materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf)
         else:
             unstrained_rows(w, nb)
-        _forces_batch(w, nb, dt, hg_coefficient, bulk_quadratic, bulk_linear)
+        _forces_batch(w, nb, dt, hourglass, bulk_quadratic, bulk_linear)
         for c in range(nb):
             k = k0 + c
             p = points[k]
@@ -597,7 +599,7 @@ def _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, v
 
 @numba.njit(cache=True)
 def hourglass_batch(points, k0, nb, cells, x, v, wave_modulus, cell_volume0, memory, point_part, density,
-                    hg_coefficient, w):
+                    hourglass, w):
     """FB viscous hourglass forces of the cells of ``points[k0:k0+nb]`` alone, in SIMD.
 
     For RK / coupled points (their stress acts through the RK rows, not the cell): a gather, then
@@ -614,7 +616,7 @@ def hourglass_batch(points, k0, nb, cells, x, v, wave_modulus, cell_volume0, mem
         lane_set(w, ROW_RHO, c, density[point_part[p]])
         lane_set(w, ROW_VOL0, c, cell_volume0[c])
         lane_set(w, ROW_MOD, c, wave_modulus[p])
-    hourglass_forces_batch(w, nb, hg_coefficient)
+    hourglass_forces_batch(w, nb, hourglass)
 
 
 @numba.njit(cache=True)
@@ -703,31 +705,21 @@ def fe_point(p, geometry, state, materials, controls, fl):
 @numba.njit(cache=True)
 def fe_forces_blocks(points, geometry, state, materials, controls, blocks):
     """FE loop writing the k-th point's nodal forces to ``blocks[8 k: 8 k + 8]`` (no scatter)."""
-    cells, x, v = geometry
-    stress, history, wave_modulus, volume, volume0, memory = state
-    point_part, kinds, params, density = materials
-    dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners = controls
-    return _fe_range(points, 0, points.shape[0], cells, x, v, stress, history, wave_modulus, volume, volume0,
-                     memory, point_part, kinds, params, density, float(dt), float(hg_coefficient),
-                     float(bulk_quadratic), float(bulk_linear), bool(check_corners), blocks.reshape(-1, 3), False,
+    return _fe_range(points, 0, points.shape[0], geometry, state, materials, controls, blocks.reshape(-1, 3), False,
                      np.empty(SCRATCH_SIZE))
 
 
 @numba.njit(cache=True)
-def fe_forces_serial(points, geometry, state, materials, controls, force):
-    """Serial FE loop over ``points``, scattering nodal forces straight into ``force`` (n, 3).
+def fe_forces(points, geometry, state, materials, controls, force, scratch):
+    """The FE loop over ``points``, scattering nodal forces into ``force`` (n, 3) (N); the production path.
 
-    ``force`` must be zeroed by the caller. Returns (e_int, e_hg, e_bv, dt_min,
-    dt_point, fail_point, fail_code); fail_point is -1 when nothing failed.
+    Bundles: ``geometry = (cells, x, v)``, ``state = (stress, history, wave_modulus, volume, volume0,
+    memory)``, ``materials = (point_part, kinds, params, density)``, ``controls = (dt (s), hourglass
+    (qh), bulk_quadratic, bulk_linear, check_corners)``; ``scratch`` is caller-owned (:data:`SCRATCH_SIZE`
+    float64), so a step allocates nothing. The caller zeroes ``force``. Returns (e_int, e_hg, e_bv (J),
+    dt_min (s), dt_point, fail_point, fail_code); fail_point is -1 when nothing failed.
     """
-    cells, x, v = geometry
-    stress, history, wave_modulus, volume, volume0, memory = state
-    point_part, kinds, params, density = materials
-    dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners = controls
-    return _fe_range(points, 0, points.shape[0], cells, x, v, stress, history, wave_modulus, volume, volume0,
-                     memory, point_part, kinds, params, density, float(dt), float(hg_coefficient),
-                     float(bulk_quadratic), float(bulk_linear), bool(check_corners), force, True,
-                     np.empty(SCRATCH_SIZE))
+    return _fe_range(points, 0, points.shape[0], geometry, state, materials, controls, force, True, scratch)
 
 
 @numba.njit(cache=True, parallel=True)
@@ -740,23 +732,12 @@ def fe_forces_parallel(points, geometry, state, materials, controls, force, bloc
     :data:`SCRATCH_SIZE`) and ``chunk_out`` (num_chunks, 7), both reused between calls so that a step
     allocates nothing. ``force`` is overwritten.
     """
-    cells, x, v = geometry
-    stress, history, wave_modulus, volume, volume0, memory = state
-    point_part, kinds, params, density = materials
-    dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners = controls
-    dt = float(dt)
-    hg_coefficient = float(hg_coefficient)
-    bulk_quadratic = float(bulk_quadratic)
-    bulk_linear = float(bulk_linear)
-    check_corners = bool(check_corners)
     n_pts = points.shape[0]
     flat = blocks.reshape(-1, 3)
     for chunk in numba.prange(num_chunks):
         start = chunk * n_pts // num_chunks
         stop = (chunk + 1) * n_pts // num_chunks
-        out = _fe_range(points, start, stop, cells, x, v, stress, history, wave_modulus, volume, volume0, memory,
-                        point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic, bulk_linear,
-                        check_corners, flat, False, scratch[chunk])
+        out = _fe_range(points, start, stop, geometry, state, materials, controls, flat, False, scratch[chunk])
         chunk_out[chunk, 0] = out[0]
         chunk_out[chunk, 1] = out[1]
         chunk_out[chunk, 2] = out[2]
@@ -802,18 +783,6 @@ def node_point_csr(cells: np.ndarray, points: np.ndarray, num_nodes: int):
     offsets = np.zeros(num_nodes + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     return offsets, entries[order].astype(np.int64)
-
-
-@numba.njit(cache=True)
-def fe_forces_flat(points, cells, x, v, stress, history, wave_modulus, volume, volume0, memory, point_part,
-                   kinds, params, density, dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners,
-                   force, scratch):
-    """:func:`fe_forces_serial` with flat arguments and caller-owned ``scratch`` (:data:`SCRATCH_SIZE`
-    float64), so a time step allocates nothing: numba types plain arrays on a fast C path, tuples of
-    arrays through slow Python code (about 0.1 ms a call), which dominates small meshes."""
-    return _fe_range(points, 0, points.shape[0], cells, x, v, stress, history, wave_modulus, volume, volume0,
-                     memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic, bulk_linear,
-                     check_corners, force, True, scratch)
 
 
 @numba.njit(cache=True)
@@ -869,10 +838,9 @@ class HexFE(ForceContributor):
         if self.threads > 1:
             out = self._forces_threaded(points, dt)
         else:
-            out = fe_forces_flat(points, self.mesh.cells, nodes.x, nodes.v, s.stress, s.history, s.wave_modulus,
-                                 s.volume, s.volume0, s.dissipation_memory, s.part, s.kinds, s.params, s.density,
-                                 float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear,
-                                 self.check_corners, nodes.f_int, self._scratch)
+            out = fe_forces(points, (self.mesh.cells, nodes.x, nodes.v), s.kernel_tuple(), s.materials(),
+                            (float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear, self.check_corners),
+                            nodes.f_int, self._scratch)
         step = self.ledger.step
         step[self._k_int] += out[0]
         step[self._k_hg] += out[1]

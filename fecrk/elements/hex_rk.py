@@ -466,19 +466,23 @@ def _rows8_forces(w, nb, dt, bulk_quadratic, bulk_linear):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, volume0, stress, history,
-              wave_modulus, volume, memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic,
-              bulk_linear, force, grad_v, deps, work, simd_rows):
+def _rk_range(points, rows, start, stop, geometry, tables, state, materials, controls, force, scratch, simd_rows):
     """The RK / coupled point loop over ``points[start:stop]`` (rows ``rows[start:stop]``), in batches of
     :data:`fecrk.elements.hex_fe.BATCH` points whose hourglass forces go through the FE kernel's SIMD phase.
 
-    ``work`` is scratch of :data:`RK_WORK_SIZE` float64. With ``simd_rows`` a batch whose rows all have
+    ``scratch = (grad_v (3, 3), deps (6,), work (RK_WORK_SIZE,))``. With ``simd_rows`` a batch whose rows all have
     :data:`ROW8` entries runs in SIMD (the same results bit for bit); otherwise point by point.
 
     Adds each point's internal and hourglass forces into ``force``; leaves the last point's mid-step
     velocity gradient in ``grad_v`` and strain increment in ``deps``. Returns (e_int, e_hourglass,
     e_bulk, dt_min, dt_point, fail_point, fail_code); on a failure the sums cover the points before it.
     """
+    cells, x, v = geometry
+    offsets, nodes, _psi, dpsi_dX, volume0 = tables         # volume0 per row; RK points keep no corner check
+    stress, history, wave_modulus, volume, _point_volume0, memory = state
+    point_part, kinds, params, density = materials
+    dt, hourglass, bulk_quadratic, bulk_linear, _check_corners = controls
+    grad_v, deps, work = scratch
     half = 0.5 * dt
     e_int = 0.0
     e_hg = 0.0
@@ -656,17 +660,17 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
                 e_bv += d_bv
         # ---- viscous hourglass control on the cells' vertices, exact cell volume: the FE kernel's SIMD
         # force phase with zero stress (the same Walsh-form arithmetic, see fecrk.elements.hex_fe.hourglass_batch)
-        if hg_coefficient > 0.0 and n_ok > 0:
+        if hourglass > 0.0 and n_ok > 0:
             if row8 and _rows_are_cells(points, rows, jb, n_ok, offsets, nodes, cells):
                 # rows ROW_X, ROW_V already hold the cells' vertices (rows in cell order, see _cell_order)
                 for lane in range(n_ok):
                     p = points[jb + lane]
                     for i in range(12):
                         lane_set(w, ROW_MEM + i, lane, memory[p, i])
-                hourglass_forces_batch(w, n_ok, hg_coefficient)
+                hourglass_forces_batch(w, n_ok, hourglass)
             else:
                 hourglass_batch(points, jb, n_ok, cells, x, v, wave_modulus, g_rows[8 * BATCH:9 * BATCH], memory,
-                                point_part, density, hg_coefficient, w)
+                                point_part, density, hourglass, w)
         for lane in range(n_ok):
             p = points[jb + lane]
             rho = density[point_part[p]]
@@ -674,7 +678,7 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
             c = np.sqrt(modulus / rho)
             power = 0.0
             dt_hg = np.inf
-            if hg_coefficient > 0.0 and hourglass_cell_volume(w, lane) > 0.0:
+            if hourglass > 0.0 and hourglass_cell_volume(w, lane) > 0.0:
                 power, dt_hg = hourglass_scatter(w, lane, cells, p, force, memory)
             e_hg += power * dt
             g00 = g_rows[0 * BATCH + lane]
@@ -707,13 +711,10 @@ def _rk_range(points, rows, start, stop, cells, x, v, offsets, nodes, dpsi_dX, v
 
 @numba.njit(cache=True)
 def make_rk_scratch():
-    """Scratch for :func:`rk_point` (allocated once per loop/chunk, never per point).
-
-    ``(index (2,) int64, work (RK_WORK_SIZE,), grad_v (3, 3), deps (6,))``: after a call, ``grad_v`` holds the
-    point's mid-step velocity gradient and ``deps`` its strain increment (the kernel needs no
-    per-row storage).
-    """
-    return (np.zeros(2, dtype=np.int64), np.empty(RK_WORK_SIZE), np.empty((3, 3)), np.empty(6))
+    """Scratch of the RK loop, ``(grad_v (3, 3), deps (6,), work (RK_WORK_SIZE,))``, allocated once per
+    loop, never per point: after a call ``grad_v`` holds the last point's mid-step velocity gradient
+    and ``deps`` its strain increment (the kernel needs no per-row storage)."""
+    return (np.zeros((3, 3)), np.zeros(6), np.empty(RK_WORK_SIZE))
 
 
 @numba.njit(cache=True)
@@ -723,19 +724,10 @@ def rk_point(p, k, geometry, tables, state, materials, controls, scratch, force,
     Adds the point's internal and hourglass nodal forces into ``force`` (n_nodes, 3) (only when it
     does not fail). Returns (internal energy increment, hourglass energy increment,
     bulk-viscosity energy increment (J), stable time step (s), failure code), like
-    :func:`fecrk.elements.hex_fe.fe_point`. The same code as the loop of :func:`rk_forces_serial`.
+    :func:`fecrk.elements.hex_fe.fe_point`. The same code as :func:`rk_forces`.
     """
-    cells, x, v = geometry
-    offsets, nodes, psi, dpsi_dX, volume0 = tables
-    stress, history, wave_modulus, volume, volume0_points, memory = state
-    point_part, kinds, params, density = materials
-    dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners = controls
-    index, work, grad_v, deps = scratch
-    index[0] = p
-    index[1] = k
-    out = _rk_range(index[0:1], index[1:2], 0, 1, cells, x, v, offsets, nodes, dpsi_dX, volume0, stress,
-                    history, wave_modulus, volume, memory, point_part, kinds, params, density, float(dt),
-                    float(hg_coefficient), float(bulk_quadratic), float(bulk_linear), force, grad_v, deps, work,
+    index = np.array([p, k], dtype=np.int64)
+    out = _rk_range(index[0:1], index[1:2], 0, 1, geometry, tables, state, materials, controls, force, scratch,
                     simd_rows)
     if out[6] != FAIL_NONE:
         return 0.0, 0.0, 0.0, 0.0, out[6]
@@ -743,22 +735,16 @@ def rk_point(p, k, geometry, tables, state, materials, controls, scratch, force,
 
 
 @numba.njit(cache=True)
-def rk_forces_serial(points, rows, geometry, tables, state, materials, controls, force, simd_rows=True):
-    """Serial loop over RK / coupled ``points`` (``rows[k]`` = CSR row of ``points[k]``).
+def rk_forces(points, rows, geometry, tables, state, materials, controls, force, scratch, simd_rows=True):
+    """The RK / coupled loop over ``points`` (``rows[k]`` = CSR row of ``points[k]``); the production path.
 
-    Adds into ``force`` (the caller zeroes it; the FE loop adds into the same array). Returns
-    (e_int, e_hourglass, e_bulk, dt_min, dt_point, fail_point, fail_code) like
-    :func:`fecrk.elements.hex_fe.fe_forces_serial`; fail_point is -1 when nothing failed.
+    Bundles as :func:`fecrk.elements.hex_fe.fe_forces`, plus ``tables = (offsets, nodes, psi, dpsi_dX,
+    volume0)`` (the CSR rows and their reference volumes) and ``scratch`` from :func:`make_rk_scratch`.
+    Adds into ``force`` (the FE loop adds into the same array). Returns (e_int, e_hourglass, e_bulk (J),
+    dt_min (s), dt_point, fail_point, fail_code); fail_point is -1 when nothing failed.
     """
-    cells, x, v = geometry
-    offsets, nodes, psi, dpsi_dX, volume0 = tables
-    stress, history, wave_modulus, volume, volume0_points, memory = state
-    point_part, kinds, params, density = materials
-    dt, hg_coefficient, bulk_quadratic, bulk_linear, check_corners = controls
-    return _rk_range(points, rows, 0, points.shape[0], cells, x, v, offsets, nodes, dpsi_dX, volume0, stress,
-                     history, wave_modulus, volume, memory, point_part, kinds, params, density, float(dt),
-                     float(hg_coefficient), float(bulk_quadratic), float(bulk_linear), force,
-                     np.empty((3, 3)), np.empty(6), np.empty(RK_WORK_SIZE), simd_rows)
+    return _rk_range(points, rows, 0, points.shape[0], geometry, tables, state, materials, controls, force, scratch,
+                     simd_rows)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -943,14 +929,3 @@ def build_point_tables(cells, X, points, R, rk_tables_for_points):
         raise ValueError(f"cell {points[bad]} has non-positive reference volume {volume0[bad]!r}")
     nnz = int(offsets[-1])
     return offsets, nodes[:nnz].copy(), psi[:nnz].copy(), dpsi[:nnz].copy(), volume0
-
-
-@numba.njit(cache=True)
-def rk_forces_flat(points, rows, cells, x, v, offsets, nodes, dpsi_dX, volume0, stress, history, wave_modulus,
-                   volume, memory, point_part, kinds, params, density, dt, hg_coefficient, bulk_quadratic,
-                   bulk_linear, force, grad_v, deps, work, simd_rows=True):
-    """:func:`rk_forces_serial` with flat arguments (fast numba dispatch; see fecrk.elements.hex_fe.fe_forces_flat)
-    and caller-owned ``work`` (:data:`RK_WORK_SIZE` float64)."""
-    return _rk_range(points, rows, 0, points.shape[0], cells, x, v, offsets, nodes, dpsi_dX, volume0, stress,
-                     history, wave_modulus, volume, memory, point_part, kinds, params, density, dt,
-                     hg_coefficient, bulk_quadratic, bulk_linear, force, grad_v, deps, work, simd_rows)

@@ -31,7 +31,7 @@ from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from fecrk.contributors import NO_LIMIT, ForceContributor
-from fecrk.elements.hex_rk import RK_WORK_SIZE, FAIL_MESSAGES_RK, build_point_tables, cell_centroids, rk_forces_flat
+from fecrk.elements.hex_rk import FAIL_MESSAGES_RK, build_point_tables, cell_centroids, make_rk_scratch, rk_forces
 from fecrk.meshfree.rk import build_rk_tables, nodal_spacing
 
 NODE_FE, NODE_COUPLED, NODE_RK = 0, 1, 2
@@ -161,9 +161,7 @@ class HexRK(ForceContributor):
         self.conversion_events = []        # (time, global RK point count) after each conversion
         self.listeners = []
         self._particles = None
-        self._rk_work = np.empty(RK_WORK_SIZE)          # batch scratch of the RK loop
-        self._grad_v = np.zeros((3, 3))                 # the last point's velocity gradient and strain
-        self._deps = np.zeros(6)                        # increment (the kernel leaves them for tests)
+        self._scratch = make_rk_scratch()               # the RK loop's batch scratch, reused every step
         self.trigger_name = o.trigger_variable
         self.trigger_threshold = o.trigger_threshold
         length = self.support * float(np.max(self.node_h)) if md.num_nodes else 0.0
@@ -289,12 +287,10 @@ class HexRK(ForceContributor):
     def forces(self, dt):
         if self.points.size == 0:
             return NO_LIMIT
-        offsets, nodes, _, dpsi_dX, volume0 = self.tables
         s, n = self.store, self.nodes
-        res = rk_forces_flat(self.points, self.rows, self.mesh.cells, n.x, n.v, offsets, nodes, dpsi_dX, volume0,
-                             s.stress, s.history, s.wave_modulus, s.volume, s.dissipation_memory, s.part, s.kinds,
-                             s.params, s.density, float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear,
-                             n.f_int, self._grad_v, self._deps, self._rk_work)
+        res = rk_forces(self.points, self.rows, (self.mesh.cells, n.x, n.v), self.tables, s.kernel_tuple(),
+                        s.materials(), (float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear, False),
+                        n.f_int, self._scratch)
         step = self.ledger.step
         step[self._k_int] += res[0]
         step[self._k_hg] += res[1]
