@@ -5,7 +5,7 @@ PY := .venv/bin/python
 DEMO_SCENE ?= uuc
 DEMO_OUT ?= out/demo
 
-.PHONY: setup demo test test-fast test-slow bench clean-cache
+.PHONY: setup demo test bench clean-cache
 
 setup:
 	@bash scripts/setup.sh
@@ -18,9 +18,6 @@ demo: setup
 test: setup
 	$(PY) -m fecrk.cli run wave-bar --out out/warmup --set cells=20 --set progress_interval=0 > /dev/null
 	$(PY) -m pytest -q tests
-
-test-fast: setup
-	$(PY) -m pytest -q -m "not slow" tests
 
 bench: setup
 	$(PY) -m fecrk.cli bench fe --json

@@ -25,7 +25,7 @@ import numpy as np
 from mpi4py import MPI
 
 from fecrk import registry
-from fecrk.contributors import Nodes
+from fecrk.contributors import ForceContributor, Nodes
 from fecrk.energy import EnergyLedger
 from fecrk.loads import evaluate
 from fecrk.model import Model
@@ -146,6 +146,8 @@ class ExplicitSolver:
             c.setup(self.nodes, self.ledger)
         self._internal = [c for c in self.contributors if c.side == "internal"]
         self._external = [c for c in self.contributors if c.side == "external"]
+        # only the contributors that act after a step are asked (a call costs a microsecond a step)
+        self._acting = [c for c in self.contributors if type(c).after_step is not ForceContributor.after_step]
         self._work = self.ledger.index("external_work")
         self.state = self.contributor("hex-fe").state
         self.step = 0
@@ -347,7 +349,7 @@ class ExplicitSolver:
                 self._force.complete()
                 dt_stable = self._global_check(res)
                 self._dt_stable = dt_stable
-                for c in self.contributors:
+                for c in self._acting:
                     c.after_step()
                 if fields is not None and self.t >= next_field - 1e-15:
                     self._write_fields(fields)

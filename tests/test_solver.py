@@ -92,6 +92,24 @@ def test_restart_from_checkpoint_reproduces_the_uninterrupted_run(tmp_path):
                       rtol=1e-12)
 
 
+def test_checkpoint_of_the_old_layout_is_refused_with_one_line(tmp_path):
+    """A checkpoint written before the element-family redesign (no 'layout' in its metadata: arrays named
+    state_*, the energies in a dict) cannot be continued: one line says why, before any step."""
+    import json
+
+    from fecrk.io import CheckpointError
+    values = dict(cells=10, progress_interval=0)
+    run_scene("wave-bar", values, output_dir=str(tmp_path / "a"))
+    info_path = tmp_path / "a" / "checkpoint" / "checkpoint.json"
+    info = json.loads(info_path.read_text())
+    info["meta"] = dict(dt_prev=info["meta"]["dt_prev"], energy={"internal": 0.0}, e0=0.0, scene="wave-bar",
+                        dt_stable=info["meta"]["dt_stable"])           # what fecrk wrote before
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(CheckpointError, match=r"older fecrk \(layout 1; this fecrk reads layout 2\)") as exc:
+        run_scene("wave-bar", values, output_dir=str(tmp_path / "b"), restart=str(tmp_path / "a" / "checkpoint"))
+    assert "\n" not in str(exc.value)
+
+
 @serial
 def test_non_hexahedral_mesh_is_refused():
     import dolfinx.mesh

@@ -22,6 +22,7 @@ import numpy as np
 from fecrk.elements.hex_ops import (cbrt_s, inverse_butterfly_t, jacobian_surely_positive_i, max_face_area_i,
                                     min_corner_jacobian_t, velocity_gradient_i, volume_derivatives_i, walsh_forward_t)
 from fecrk.contributors import ForceContributor
+from fecrk.jit import StepKernel
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.elastic import P_LAMBDA, P_MU
 from fecrk.materials.dispatch import material_update
@@ -815,6 +816,7 @@ class HexFE(ForceContributor):
         self.check_corners = bool(options.check_corners)
         self.threads = int(options.threads)
         self._scratch = np.empty(SCRATCH_SIZE)
+        self._kernel = StepKernel(fe_forces)
         self._csr_points = None           # the points the threaded gather was built for
 
     def setup(self, nodes, ledger):
@@ -838,7 +840,7 @@ class HexFE(ForceContributor):
         if self.threads > 1:
             out = self._forces_threaded(points, dt)
         else:
-            out = fe_forces(points, (self.mesh.cells, nodes.x, nodes.v), s.kernel_tuple(), s.materials(),
+            out = self._kernel(points, (self.mesh.cells, nodes.x, nodes.v), s.kernel_tuple(), s.materials(),
                             (float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear, self.check_corners),
                             nodes.f_int, self._scratch)
         step = self.ledger.step

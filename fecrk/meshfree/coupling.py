@@ -31,6 +31,7 @@ from mpi4py import MPI
 from scipy.spatial import cKDTree
 
 from fecrk.contributors import NO_LIMIT, ForceContributor
+from fecrk.jit import StepKernel
 from fecrk.elements.hex_rk import FAIL_MESSAGES_RK, build_point_tables, cell_centroids, make_rk_scratch, rk_forces
 from fecrk.meshfree.rk import build_rk_tables, nodal_spacing
 
@@ -162,6 +163,7 @@ class HexRK(ForceContributor):
         self.listeners = []
         self._particles = None
         self._scratch = make_rk_scratch()               # the RK loop's batch scratch, reused every step
+        self._kernel = StepKernel(rk_forces)
         self.trigger_name = o.trigger_variable
         self.trigger_threshold = o.trigger_threshold
         length = self.support * float(np.max(self.node_h)) if md.num_nodes else 0.0
@@ -288,9 +290,9 @@ class HexRK(ForceContributor):
         if self.points.size == 0:
             return NO_LIMIT
         s, n = self.store, self.nodes
-        res = rk_forces(self.points, self.rows, (self.mesh.cells, n.x, n.v), self.tables, s.kernel_tuple(),
-                        s.materials(), (float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear, False),
-                        n.f_int, self._scratch)
+        res = self._kernel(self.points, self.rows, (self.mesh.cells, n.x, n.v), self.tables, s.kernel_tuple(),
+                           s.materials(), (float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear, False),
+                           n.f_int, self._scratch, True)
         step = self.ledger.step
         step[self._k_int] += res[0]
         step[self._k_hg] += res[1]
