@@ -123,7 +123,7 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
     form, _ = compat.elastic_internal_force_form(md.msh, 1.0, 1.0, lambda X: np.vstack(
         [1e-3 * np.sin(7 * X[0]), 0 * X[1], 0 * X[2]]))
     vec = compat.create_form_vector(form)
-    arr = np.zeros(md.V.dofmap.index_map.size_local * 3 + md.V.dofmap.index_map.num_ghosts * 3)
+    arr = np.zeros(3 * md.num_nodes)                  # the P1 vector space: 3 dofs per node (owned + ghost)
 
     # Rounds alternate fecrk and DOLFINx, so that both see the same machine (it is shared and noisy).
     # fecrk's step = difference of a long and a short run (removes run() set-up and the first force call).

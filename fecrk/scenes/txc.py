@@ -314,7 +314,7 @@ class TXC(Scene):
     def _mesh_cylinder(self, comm):
         import gmsh
 
-        from fecrk import dolfinx_compat as dx
+        from fecrk import dolfinx_compat as compat
         from fecrk.mesh import mesh_data
         from fecrk.meshes import build_cylinder
         c = self.config
@@ -328,7 +328,7 @@ class TXC(Scene):
                                         axial_cells=c["axial_cells"], quarter=True,
                                         circumferential_cells=c["circumferential_cells"])
             groups = comm.bcast(groups, root=0)
-            msh, cell_tags, facet_tags = dx.mesh_from_gmsh(comm, gmsh.model, rank=0, gdim=3)
+            msh, cell_tags, facet_tags = compat.mesh_from_gmsh(comm, gmsh.model, rank=0, gdim=3)
         finally:
             gmsh.finalize()
         return mesh_data(msh, facet_tags, cell_tags, {k: v for k, v in groups.items() if k != "concrete"})
