@@ -7,6 +7,7 @@ import sys
 
 EXIT_BAD_INPUT = 2
 EXIT_RUN_FAILED = 3
+EXIT_STOPPED_EARLY = 4      # max_steps reached before t_end
 
 
 def _parse_sets(pairs):
@@ -73,10 +74,14 @@ def cmd_run(args) -> int:
         keys = [k for k in ("l2_velocity_error", "hourglass_to_internal", "peak_load", "peak_ratio",
                             "peak_stress_difference", "rk_points") if isinstance(s.get(k), (int, float))]
         extra = "".join(f", {k} {s[k]:.4g}" for k in keys)
-        print(f"fecrk: {s['scene']} ({s['method']}) done: {s['steps']} steps, t = {s['t_end']:.4g} s, "
+        done = "done" if result.status == "completed" else "stopped at max_steps"
+        print(f"fecrk: {s['scene']} ({s['method']}) {done}: {s['steps']} steps, t = {s['t_end']:.4g} s, "
               f"{s['wall_s']:.2f} s wall, energy error {100 * s['energy_error']:.3f}%{extra}")
         print(f"fecrk: outputs in {out}/ (history.csv, fields.xdmf, summary.json, *.png)")
-    return 0
+        if result.status == "max_steps":
+            print(f"fecrk: run stopped early: {s['stop_reason']}; continue with --restart {out}/checkpoint and a "
+                  f"larger max_steps", file=sys.stderr)
+    return EXIT_STOPPED_EARLY if result.status == "max_steps" else 0
 
 
 def cmd_point(args, rest) -> int:

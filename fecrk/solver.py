@@ -86,6 +86,11 @@ def work_increment(f_old, f_new, v, dt):
 CHECKPOINT_LAYOUT = 2
 
 
+#: How a run that returns ended: it reached t_end, or the step cap stopped it first (a failed run raises
+#: SolverFailure after writing its summary with status "failed")
+RUN_STATUSES = ("completed", "max_steps")
+
+
 @dataclass
 class RunResult:
     summary: dict
@@ -365,6 +370,11 @@ class ExplicitSolver:
             failure = str(exc)
         else:
             failure = None
+        stop_reason = failure
+        if status == "completed" and self.t < o.t_end * (1 - 1e-12):
+            # the step cap ended the run (benchmarks do this on purpose): say so, do not raise
+            status = "max_steps"
+            stop_reason = f"max_steps = {o.max_steps} reached at t = {self.t:.6g} s, before t_end = {o.t_end:.6g} s"
         wall = time.perf_counter() - wall0
         # Final energies at t^N need v^{N+1/2}: take one node update on copies (state unchanged)
         ke_local, dw_bc = 0.0, 0.0
@@ -381,11 +391,12 @@ class ExplicitSolver:
             fields.close()
             for c in self.contributors:
                 c.close_output()
-        if out and status == "completed":
+        if out and status in ("completed", "max_steps"):
             self._checkpoint()
         n_cells, n_nodes = md.global_counts()
         steps = self.step - steps0
-        summary = dict(scene=self.scene, method=o.method, status=status, failure=failure, cells=n_cells,
+        summary = dict(scene=self.scene, method=o.method, status=status, failure=failure, stop_reason=stop_reason,
+                       cells=n_cells,
                        nodes=n_nodes, ranks=comm.size, threads=o.threads, steps=self.step, wall_s=wall,
                        ns_per_element_cycle=(wall * 1e9 * comm.size / max(steps * n_cells, 1)),
                        energy_error=final["energy_error"], t_end=self.t, energies=final,

@@ -165,7 +165,7 @@ def test_rk_passes_the_homogeneous_patch_test_on_an_irregular_gmsh_mesh(tmp_path
                                                      output_dir=str(out)))
         solver.run()
         s = read_summary(out / "summary.json")
-        assert s["status"] == "completed" and s["steps"] == steps
+        assert s["status"] == "max_steps" and s["steps"] == steps      # t_end = 1 s is far away
         if method == "rk":
             assert s["rk_points"] == interior_cells and s["fe_layer_points"] == md.num_cells - interior_cells
         Xo, v, stress = _final_fields(out)

@@ -92,6 +92,27 @@ def test_restart_from_checkpoint_reproduces_the_uninterrupted_run(tmp_path):
                       rtol=1e-12)
 
 
+def test_max_steps_before_t_end_is_a_distinct_status_and_exit_code(tmp_path, capsys):
+    """A run cut short by max_steps says so: status "max_steps" in the API and summary.json (it does not
+    raise: benchmarks cap runs on purpose), exit code 4 from the CLI, and a checkpoint to continue from."""
+    from fecrk import cli
+    from fecrk.io import read_summary
+    out = tmp_path / "capped"
+    code = cli.main(["run", "wave-bar", "--out", str(out), "--set", "cells=40", "--set", "max_steps=5",
+                     "--set", "progress_interval=0"])
+    s = read_summary(out / "summary.json")
+    assert code == cli.EXIT_STOPPED_EARLY == 4
+    assert s["status"] == "max_steps" and s["steps"] == 5 and s["t_end"] < s["options"]["t_end"]
+    assert s["failure"] is None and "max_steps = 5 reached" in s["stop_reason"]
+    err = capsys.readouterr().err
+    assert "stopped early" in err and "--restart" in err
+    assert (out / "checkpoint" / "checkpoint.json").exists()
+    # continuing with a larger cap reaches t_end
+    solver, result = run_scene("wave-bar", dict(cells=40, progress_interval=0), output_dir=str(tmp_path / "rest"),
+                               restart=str(out / "checkpoint"))
+    assert result.status == "completed" and result.summary["stop_reason"] is None
+
+
 def test_checkpoint_of_the_old_layout_is_refused_with_one_line(tmp_path):
     """A checkpoint written before the element-family redesign (no 'layout' in its metadata: arrays named
     state_*, the energies in a dict) cannot be continued: one line says why, before any step."""
