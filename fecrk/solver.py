@@ -355,7 +355,10 @@ class ExplicitSolver:
                 dt_stable = self._global_check(res)
                 self._dt_stable = dt_stable
                 for c in self._acting:
-                    c.after_step()
+                    try:
+                        c.after_step()
+                    except ValueError as exc:    # e.g. RK tables of newly converted points cannot be built
+                        raise SolverFailure(f"t = {self.t:.6g} s: {c.name} after step {self.step}: {exc}") from exc
                 if fields is not None and self.t >= next_field - 1e-15:
                     self._write_fields(fields)
                     next_field = self.t + (field_dt if field_dt > 0 else np.inf)

@@ -158,3 +158,33 @@ def test_duplicate_contributor_names_are_refused():
     model.add_contributor(GroundSpring([], 1.0))
     with pytest.raises(ValueError, match="unique"):
         ExplicitSolver(model, SolverOptions(t_end=1e-5, progress_interval=None))
+
+
+class FailsAfterStep(ForceContributor):
+    """A contributor whose after-step action cannot be done at step 3 (as a conversion whose RK rows cannot
+    be built): the run must stop as a failed run with a summary, not escape as bad input."""
+
+    name = "breaks-at-3"
+
+    def after_step(self):
+        if self.nodes.dt > 0.0 and self.calls == 2:
+            raise ValueError("moment matrix singular at the new points")
+        self.calls += 1
+        return False
+
+    calls = 0
+
+
+def test_an_error_after_a_step_is_a_failed_run_with_its_summary(tmp_path):
+    from fecrk.io import read_summary
+    from fecrk.solver import SolverFailure
+    mesh, model = bar(n=4)
+    model.initial_velocity = (1.0, 0.0, 0.0)
+    model.add_contributor(FailsAfterStep())
+    out = tmp_path / "run"
+    solver = ExplicitSolver(model, SolverOptions(t_end=1e-3, progress_interval=None, output_dir=str(out)))
+    with pytest.raises(SolverFailure, match=r"breaks-at-3 after step 3: moment matrix singular"):
+        solver.run()
+    s = read_summary(out / "summary.json")
+    assert s["status"] == "failed" and s["steps"] == 3 and "moment matrix singular" in s["failure"]
+    assert (out / "history.csv").exists()
