@@ -21,7 +21,7 @@ import numpy as np
 
 from fecrk.elements.hex_ops import (cbrt_s, inverse_butterfly_t, jacobian_surely_positive_i, max_face_area_i,
                                     min_corner_jacobian_t, velocity_gradient_i, volume_derivatives_i, walsh_forward_t)
-from fecrk.contributors import ForceContributor
+from fecrk.contributors import NO_LIMIT, ForceContributor
 from fecrk.jit import StepKernel
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.elastic import P_LAMBDA, P_MU
@@ -878,6 +878,9 @@ class HexFE(ForceContributor):
         s = self.state
         nodes = self.nodes
         points = s.fe_points
+        if points.shape[0] == 0:
+            # no FE point (method rk, or all converted): no forces, and no kernel to compile for them
+            return NO_LIMIT
         if self.threads > 1:
             out = self._forces_threaded(points, dt)
         else:
