@@ -173,6 +173,26 @@ def mesh_data(msh, facet_tags=None, cell_tags=None, tag_names=None) -> MeshData:
                     cell_tags=cell_tags, tag_names=dict(tag_names or {}))
 
 
+def angular_sectors(centre_xy):
+    """Cell owner for :func:`fecrk.dolfinx_compat.mesh_from_gmsh`: ``nparts`` sectors of equal cell count about
+    the vertical axis through ``centre_xy`` (m), cut at the angles of the cell centroids.
+
+    For a load centred on that axis the damage, and so the RK points, spread alike in every direction, so
+    each sector gets its share of them; a graph partition cuts the mesh in straight slabs and gives the loaded
+    corner of a quarter model to one rank (LS-DYNA's MPP users ask the same of its decomposition with a
+    cylindrical transformation). Ties in angle go by input order, so the split is deterministic.
+    """
+    x0, y0 = (float(v) for v in centre_xy)
+
+    def owner(centroids, nparts):
+        angle = np.arctan2(centroids[:, 1] - y0, centroids[:, 0] - x0)
+        order = np.argsort(angle, kind="stable")
+        dest = np.empty(centroids.shape[0], dtype=np.int32)
+        dest[order] = (np.arange(centroids.shape[0]) * nparts) // max(centroids.shape[0], 1)
+        return dest
+    return owner
+
+
 def box_mesh(comm, lower, upper, cells) -> MeshData:
     """Regular hexahedral box from ``lower`` to ``upper`` (m) with ``cells = (nx, ny, nz)``."""
     return mesh_data(compat.create_box(comm, lower, upper, cells))

@@ -18,6 +18,19 @@ __all__ = [
 ]
 
 
+def cell_destinations(cells, x, cell_owner, nparts: int) -> np.ndarray:
+    """Rank of every cell of this rank's input ``cells`` (rows of node indices into ``x``), as ``cell_owner``
+    chooses from the cell centroids: ``cell_owner(centroids (n, 3) m, nparts) -> (n,) ranks``. The reader
+    gives all cells to one rank, so ``cell_owner`` sees the whole mesh there and nothing elsewhere."""
+    cells = np.asarray(cells, dtype=np.int64)
+    centroids = np.asarray(x, dtype=float)[cells].mean(axis=1) if cells.size else np.zeros((0, 3))
+    dest = np.asarray(cell_owner(centroids, int(nparts)), dtype=np.int32).reshape(-1)
+    if dest.shape[0] != cells.shape[0] or (dest.size and (dest.min() < 0 or dest.max() >= nparts)):
+        raise ValueError(f"cell_owner gave {dest.shape[0]} ranks for {cells.shape[0]} cells, or a rank outside "
+                         f"0 .. {nparts - 1}")
+    return dest
+
+
 def create_box(comm, lower, upper, cells, ghost_mode=GhostMode.none):
     """Hexahedral box mesh from ``lower`` to ``upper`` (m) with ``cells = (nx, ny, nz)``."""
     return dolfinx.mesh.create_box(comm, [np.asarray(lower, float), np.asarray(upper, float)], list(cells),

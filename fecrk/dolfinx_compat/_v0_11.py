@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 import dolfinx
+import dolfinx.cpp
 import dolfinx.fem
 import dolfinx.io
 import dolfinx.la
@@ -31,16 +32,27 @@ __all__ = _common.__all__ + [
 HAS_VTX = bool(getattr(dolfinx, "has_adios2", False))
 
 
-def mesh_from_gmsh(comm, model=None, rank: int = 0, gdim: int = 3):
+def mesh_from_gmsh(comm, model=None, rank: int = 0, gdim: int = 3, cell_owner=None):
     """DOLFINx mesh, cell tags and facet tags from the current gmsh model (built on ``rank``).
 
     The model needs physical groups; only its highest-dimensional cells become the mesh.
+    ``cell_owner(centroids, nparts) -> ranks`` (see :func:`fecrk.dolfinx_compat._common.cell_destinations`)
+    replaces DOLFINx's graph partitioner; None keeps it.
     """
     import dolfinx.io.gmsh
     import gmsh
     if model is None:
         model = gmsh.model
-    data = dolfinx.io.gmsh.model_to_mesh(model, comm, rank, gdim=gdim)
+    partitioner = None
+    if cell_owner is not None and comm.size > 1:
+        # the partitioner sees the cells as flat node indices into the reader's own geometry array
+        x = dolfinx.io.gmsh.extract_geometry(model) if comm.rank == rank else np.zeros((0, 3))
+
+        def partitioner(comm_, nparts, cell_types, topology):
+            cells = np.asarray(topology[0], dtype=np.int64).reshape(-1, 8)
+            dest = _common.cell_destinations(cells, x, cell_owner, nparts)
+            return dolfinx.cpp.graph.AdjacencyList_int32(dest.reshape(-1, 1))
+    data = dolfinx.io.gmsh.model_to_mesh(model, comm, rank, gdim=gdim, partitioner=partitioner)
     return data.mesh, data.cell_tags, data.facet_tags
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 import dolfinx
+import dolfinx.cpp
 import dolfinx.fem
 import dolfinx.io
 import dolfinx.la
@@ -22,17 +23,34 @@ __all__ = _common.__all__ + [
 HAS_VTX = False
 
 
-def mesh_from_gmsh(comm, model=None, rank: int = 0, gdim: int = 3):
+def mesh_from_gmsh(comm, model=None, rank: int = 0, gdim: int = 3, cell_owner=None):
     """DOLFINx mesh, cell tags and facet tags from the current gmsh model (built on ``rank``).
 
-    The model needs physical groups; only its highest-dimensional cells become the mesh
-    (0.5.2's reader takes no partitioner; it ghosts facets, which fecrk does not rely on).
+    The model needs physical groups; only its highest-dimensional cells become the mesh (0.5.2's reader
+    ghosts facets, which fecrk does not rely on). ``cell_owner(centroids, nparts) -> ranks`` (see
+    :func:`fecrk.dolfinx_compat._common.cell_destinations`) replaces DOLFINx's graph partitioner; None keeps it.
     """
     from dolfinx.io import gmshio
     import gmsh
     if model is None:
         model = gmsh.model
-    return gmshio.model_to_mesh(model, comm, rank, gdim=gdim)
+    if cell_owner is None or comm.size == 1:
+        return gmshio.model_to_mesh(model, comm, rank, gdim=gdim)
+    # 0.5.2's model_to_mesh takes no partitioner: hand one to the create_mesh it calls, for this call only
+    create_mesh = gmshio.create_mesh
+
+    def create_mesh_with_owner(comm_, cells, x, domain):
+        dest = _common.cell_destinations(cells, x, cell_owner, comm_.size)
+
+        def partitioner(comm__, nparts, tdim, topology, ghost_mode):
+            return dolfinx.cpp.graph.AdjacencyList_int32(dest.reshape(-1, 1))
+        return create_mesh(comm_, cells, x, domain, partitioner=partitioner)
+
+    gmshio.create_mesh = create_mesh_with_owner
+    try:
+        return gmshio.model_to_mesh(model, comm, rank, gdim=gdim)
+    finally:
+        gmshio.create_mesh = create_mesh
 
 
 def vector_p1_space(msh):

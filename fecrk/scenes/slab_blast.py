@@ -155,6 +155,9 @@ class SlabBlast(Scene):
                                 "(between bars 76.2 mm apart the cells are 76.2 mm / n: 4 gives 38.1 mm)"),
         "symmetry": Field("quarter", str, choices=("quarter", "none"),
                           help="quarter: x, y >= 0 with two symmetry planes; none: the whole slab"),
+        "decomposition": Field("sectors", str, choices=("sectors", "graph"),
+                               help="MPI ranks: angular sectors about the slab centre, each with its share of "
+                                    "the damage under the patch (sectors), or DOLFINx's graph partitioner"),
         "symmetry_fe_layer": Field(False, bool, help="keep the cells on the symmetry planes FE (the rule for "
                                                      "other constraints); false: they convert where RK rows are "
                                                      "their own nodes"),
@@ -279,7 +282,7 @@ class SlabBlast(Scene):
         import gmsh
 
         from fecrk import dolfinx_compat as compat
-        from fecrk.mesh import mesh_data
+        from fecrk.mesh import angular_sectors, mesh_data
         from fecrk.meshes import build_slab, rebar_segments
         c = self.config
         gmsh.initialize()
@@ -298,7 +301,8 @@ class SlabBlast(Scene):
                 groups["__cell_counts__"] = counts
                 segs = rebar_segments()
             groups, segs = comm.bcast((groups, segs), root=0)
-            msh, cell_tags, facet_tags = compat.mesh_from_gmsh(comm, gmsh.model, rank=0, gdim=3)
+            owner = angular_sectors((0.0, 0.0)) if c["decomposition"] == "sectors" else None
+            msh, cell_tags, facet_tags = compat.mesh_from_gmsh(comm, gmsh.model, rank=0, gdim=3, cell_owner=owner)
         finally:
             gmsh.finalize()
         self.cell_counts = groups.pop("__cell_counts__", None)      # (graded, uniform at the finest size)
