@@ -413,3 +413,27 @@ def test_one_body_per_model():
         frag, *_ = dolfinx_compat.mesh_from_gmsh(COMM, gmsh.model, rank=0, gdim=3)
     assert volume(slab) == pytest.approx(0.25 * 1.2192 ** 2 * 0.1016, rel=1e-12)
     assert volume(frag) * 7850.0 == pytest.approx(16.0, rel=1e-12)
+
+
+def test_angular_sectors_split_equal_counts_in_angle_order():
+    """Each of n sectors gets n_cells / n cells (to one), and every cell of sector r lies at a smaller
+    angle about the centre than every cell of sector r + 1; ties go by input order."""
+    from fecrk.mesh import angular_sectors
+    rng = np.random.default_rng(7)
+    centroids = np.column_stack([rng.uniform(0.0, 1.0, 1001), rng.uniform(0.0, 1.0, 1001), rng.uniform(0, 0.1, 1001)])
+    centroids[500] = centroids[501]                 # a tie
+    owner = angular_sectors((0.0, 0.0))
+    for n in (1, 2, 3, 7):
+        dest = owner(centroids, n)
+        counts = np.bincount(dest, minlength=n)
+        assert counts.sum() == 1001 and counts.max() - counts.min() <= 1
+        angle = np.arctan2(centroids[:, 1], centroids[:, 0])
+        for r in range(n - 1):
+            assert angle[dest == r].max() <= angle[dest == r + 1].min()
+    # the quarter slab's regular grid on two ranks: the diagonal halves, mirror images of each other
+    g = (np.arange(8) + 0.5) / 8
+    xy = np.array([(x, y, 0.0) for x in g for y in g])
+    dest = angular_sectors((0.0, 0.0))(xy, 2)
+    below = xy[:, 1] < xy[:, 0]
+    assert np.all(dest[below] == 0) and np.all(dest[xy[:, 1] > xy[:, 0]] == 1)
+    assert np.count_nonzero(dest == 0) == 32

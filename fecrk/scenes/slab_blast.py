@@ -424,6 +424,10 @@ class SlabBlast(Scene):
             "dt_set_by_steps": dict(mon.dt_owner_steps),
             "dt_set_by_final": solver._dt_owner.name if solver._dt_owner is not None else None,
             "dt_place_final": solver._dt_place_text(),
+            # the load balance of the decomposition: owned cells and RK points of each rank (model values)
+            "decomposition": self.config["decomposition"],
+            "cells_per_rank": comm.allgather(int(solver.state.coupling.shape[0])),
+            "rk_points_per_rank": comm.allgather(int(np.count_nonzero(solver.state.coupling > 0.0))),
         }
         if "spent_points" not in result.summary:      # method = fe: no RK points, none spent
             out["spent_points"] = 0
