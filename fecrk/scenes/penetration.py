@@ -140,6 +140,9 @@ class Penetration(Scene):
         "cells_xy": Field(48, int, 2, 2000, help="target slab cells across the whole length and width (the "
                                                  "quarter has about half each way; 48: 25.4 mm)"),
         "cells_z": Field(8, int, 1, 400, help="target slab cells through the thickness (8: 12.7 mm)"),
+        "decomposition": Field("sectors", str, choices=("sectors", "graph"),
+                               help="MPI ranks: angular sectors about the impact axis, each with its share of "
+                                    "the crater (sectors), or DOLFINx's graph partitioner"),
         "symmetry": Field("auto", str, choices=("auto", "quarter", "half", "none"),
                           help="quarter: x, y >= 0 of slab and projectile, two symmetry planes (normal incidence "
                                "only); half: y >= 0, the plane of the velocity; none: the whole; auto: quarter "
@@ -321,7 +324,7 @@ class Penetration(Scene):
         import gmsh
 
         from fecrk import dolfinx_compat as compat
-        from fecrk.mesh import mesh_data
+        from fecrk.mesh import angular_sectors, mesh_data
         from fecrk.meshes import build_penetration
         c = self.config
         gmsh.initialize()
@@ -339,7 +342,8 @@ class Penetration(Scene):
                             nose=c["nose"], crh=c["nose_crh"])
                 data = build_penetration(slab, proj, gap=gap, obliquity_deg=c["obliquity_deg"])
             groups, segs, info = comm.bcast(data, root=0)
-            msh, cell_tags, facet_tags = compat.mesh_from_gmsh(comm, gmsh.model, rank=0, gdim=3)
+            owner = angular_sectors((0.0, 0.0)) if c["decomposition"] == "sectors" else None
+            msh, cell_tags, facet_tags = compat.mesh_from_gmsh(comm, gmsh.model, rank=0, gdim=3, cell_owner=owner)
         finally:
             gmsh.finalize()
         mesh = mesh_data(msh, facet_tags, cell_tags, {k: v for k, v in groups.items()
