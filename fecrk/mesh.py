@@ -174,21 +174,37 @@ def mesh_data(msh, facet_tags=None, cell_tags=None, tag_names=None) -> MeshData:
 
 
 def angular_sectors(centre_xy):
-    """Cell owner for :func:`fecrk.dolfinx_compat.mesh_from_gmsh`: ``nparts`` sectors of equal cell count about
-    the vertical axis through ``centre_xy`` (m), cut at the angles of the cell centroids.
+    """Cell owner for :func:`fecrk.dolfinx_compat.mesh_from_gmsh`: ``nparts`` sectors of (nearly) equal cell
+    count about the vertical axis through ``centre_xy`` (m), cut at the angles of the cell centroids.
 
     For a load centred on that axis the damage, and so the RK points, spread alike in every direction, so
     each sector gets its share of them; a graph partition cuts the mesh in straight slabs and gives the loaded
     corner of a quarter model to one rank (LS-DYNA's MPP users ask the same of its decomposition with a
-    cylindrical transformation). Ties in angle go by input order, so the split is deterministic.
+    cylindrical transformation). Cells are ordered by angle, then by distance from the axis; a cut never
+    separates cells of one vertical column (same centroid x, y: an RK row may reach the cells above and
+    below its own on a mesh graded through the thickness), so the counts differ by at most a column.
     """
     x0, y0 = (float(v) for v in centre_xy)
 
     def owner(centroids, nparts):
-        angle = np.arctan2(centroids[:, 1] - y0, centroids[:, 0] - x0)
-        order = np.argsort(angle, kind="stable")
-        dest = np.empty(centroids.shape[0], dtype=np.int32)
-        dest[order] = (np.arange(centroids.shape[0]) * nparts) // max(centroids.shape[0], 1)
+        n = centroids.shape[0]
+        dx, dy = centroids[:, 0] - x0, centroids[:, 1] - y0
+        radius = np.hypot(dx, dy)
+        scale = float(radius.max()) if n else 1.0
+        # keys rounded so that a column's cells, whose centroids share x and y, compare equal
+        angle = np.round(np.arctan2(dy, dx), 12)
+        radius = np.round(radius / (scale if scale > 0.0 else 1.0), 12)
+        order = np.lexsort((radius, angle))
+        same = np.zeros(n + 1, dtype=bool)          # same[k]: sorted cells k - 1 and k share a column
+        same[1:n] = (angle[order][1:] == angle[order][:-1]) & (radius[order][1:] == radius[order][:-1])
+        dest = np.empty(n, dtype=np.int32)
+        start = 0
+        for part in range(nparts):
+            stop = n if part == nparts - 1 else max(start, (n * (part + 1)) // nparts)
+            while 0 < stop < n and same[stop]:
+                stop += 1
+            dest[order[start:stop]] = part
+            start = stop
         return dest
     return owner
 

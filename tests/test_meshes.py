@@ -416,24 +416,26 @@ def test_one_body_per_model():
 
 
 def test_angular_sectors_split_equal_counts_in_angle_order():
-    """Each of n sectors gets n_cells / n cells (to one), and every cell of sector r lies at a smaller
-    angle about the centre than every cell of sector r + 1; ties go by input order."""
+    """Each of n sectors gets n_cells / n cells (to one column), every cell of sector r lies at a smaller or
+    equal angle about the centre than every cell of sector r + 1, and no column is cut."""
     from fecrk.mesh import angular_sectors
     rng = np.random.default_rng(7)
-    centroids = np.column_stack([rng.uniform(0.0, 1.0, 1001), rng.uniform(0.0, 1.0, 1001), rng.uniform(0, 0.1, 1001)])
-    centroids[500] = centroids[501]                 # a tie
+    xy = rng.uniform(0.0, 1.0, (300, 2))
+    layers = 4
+    centroids = np.array([(x, y, z) for x, y in xy for z in (np.arange(layers) + 0.5) / layers * 0.1])
     owner = angular_sectors((0.0, 0.0))
     for n in (1, 2, 3, 7):
         dest = owner(centroids, n)
         counts = np.bincount(dest, minlength=n)
-        assert counts.sum() == 1001 and counts.max() - counts.min() <= 1
+        assert counts.sum() == centroids.shape[0] and counts.max() - counts.min() <= layers
         angle = np.arctan2(centroids[:, 1], centroids[:, 0])
         for r in range(n - 1):
             assert angle[dest == r].max() <= angle[dest == r + 1].min()
-    # the quarter slab's regular grid on two ranks: the diagonal halves, mirror images of each other
+        assert np.all(dest.reshape(-1, layers) == dest.reshape(-1, layers)[:, :1])     # columns whole
+    # the quarter slab's regular grid on two ranks: the diagonal halves (the diagonal's columns split by
+    # distance from the centre), one column of difference at most
     g = (np.arange(8) + 0.5) / 8
-    xy = np.array([(x, y, 0.0) for x in g for y in g])
-    dest = angular_sectors((0.0, 0.0))(xy, 2)
-    below = xy[:, 1] < xy[:, 0]
-    assert np.all(dest[below] == 0) and np.all(dest[xy[:, 1] > xy[:, 0]] == 1)
-    assert np.count_nonzero(dest == 0) == 32
+    grid = np.array([(x, y, z) for x in g for y in g for z in (0.25, 0.75)])
+    dest = angular_sectors((0.0, 0.0))(grid, 2)
+    assert np.all(dest[grid[:, 1] < grid[:, 0]] == 0) and np.all(dest[grid[:, 1] > grid[:, 0]] == 1)
+    assert np.count_nonzero(dest == 0) == 64

@@ -216,7 +216,7 @@ def test_one_and_two_ranks_agree(tmp_path):
     assert s2["ranks"] == 2 and s1["cells"] == s2["cells"]
     # the default sectors split the quarter on its diagonal: equal cells, and the damage shared
     assert s2["decomposition"] == "sectors" and sum(s2["cells_per_rank"]) == s1["cells"]
-    assert abs(s2["cells_per_rank"][0] - s2["cells_per_rank"][1]) <= 1
+    assert abs(s2["cells_per_rank"][0] - s2["cells_per_rank"][1]) <= 0.02 * s1["cells"]     # a column or so
     assert min(s2["rk_points_per_rank"]) >= 0.3 * s2["rk_points"]
     t_conv = s1["conversion_events"][0][0]
     assert s2["conversion_events"][0][0] == pytest.approx(t_conv, rel=1e-12)
