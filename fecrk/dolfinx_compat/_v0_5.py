@@ -41,9 +41,10 @@ def mesh_from_gmsh(comm, model=None, rank: int = 0, gdim: int = 3, cell_owner=No
 
     def create_mesh_with_owner(comm_, cells, x, domain):
         dest = _common.cell_destinations(cells, x, cell_owner, comm_.size)
+        table = _owner_and_ghost_ranks(np.asarray(cells, dtype=np.int64), dest, comm_.size)
 
         def partitioner(comm__, nparts, tdim, topology, ghost_mode):
-            return dolfinx.cpp.graph.AdjacencyList_int32(dest.reshape(-1, 1))
+            return table
         return create_mesh(comm_, cells, x, domain, partitioner=partitioner)
 
     gmshio.create_mesh = create_mesh_with_owner
@@ -51,6 +52,27 @@ def mesh_from_gmsh(comm, model=None, rank: int = 0, gdim: int = 3, cell_owner=No
         return gmshio.model_to_mesh(model, comm, rank, gdim=gdim)
     finally:
         gmshio.create_mesh = create_mesh
+
+
+def _owner_and_ghost_ranks(cells, dest, nparts):
+    """The partition table 0.5.2's create_mesh wants: per cell its owner, then every other rank that owns a
+    cell sharing a vertex with it. 0.5.2 finds the vertices two ranks share through these ghosts, even with
+    GhostMode.none (it drops the ghost cells afterwards); owners alone leave the ranks' meshes unconnected."""
+    n = cells.shape[0]
+    vertex_ranks = np.zeros((int(cells.max()) + 1 if n else 0, nparts), dtype=bool)
+    for a in range(cells.shape[1]):
+        vertex_ranks[cells[:, a], dest] = True
+    ghosts = np.zeros((n, nparts), dtype=bool)
+    for a in range(cells.shape[1]):
+        ghosts |= vertex_ranks[cells[:, a]]
+    ghosts[np.arange(n), dest] = False
+    offsets = np.zeros(n + 1, dtype=np.int32)
+    offsets[1:] = np.cumsum(1 + ghosts.sum(axis=1))
+    data = np.empty(offsets[-1], dtype=np.int32)
+    data[offsets[:-1]] = dest
+    rows, ranks = np.nonzero(ghosts)                 # row-major: each cell's ghost ranks in a run
+    data[offsets[rows] + 1 + np.arange(rows.size) - np.searchsorted(rows, rows)] = ranks
+    return dolfinx.cpp.graph.AdjacencyList_int32(data, offsets)
 
 
 def vector_p1_space(msh):
