@@ -221,8 +221,9 @@ def test_one_and_two_ranks_agree(tmp_path):
     t_conv = s1["conversion_events"][0][0]
     assert s2["conversion_events"][0][0] == pytest.approx(t_conv, rel=1e-12)
     assert s2["conversion_events"][0][1] == s1["conversion_events"][0][1]
-    before = h1["time"] < t_conv
-    assert before.sum() > 10
+    # the rows before the first conversion (after it round-off may shift a step, and the row count with it)
+    before = np.flatnonzero(h1["time"] < t_conv)
+    assert before.size > 10 and np.array_equal(h2["time"][before], h1["time"][before])
     for k in ("deflection_top_centre", "deflection_bottom_centre", "support_reaction", "kinetic", "internal"):
         scale = np.max(np.abs(h1[k][before]))
         assert np.max(np.abs(h2[k][before] - h1[k][before])) <= 1e-9 * scale, k
