@@ -37,6 +37,13 @@ Formulation (the paper's Section 3; SI units, tension positive, pressure p = -tr
   (``tensile_fracture_energy``, ``compressive_fracture_energy``; defaults and sources in
   :mod:`fecrk.materials.kcc_params`). A uniaxial cell of length h then dissipates G per unit area,
   whatever h: sigma(lambda) is unchanged, only the strain at which each lambda is reached moves.
+  In tension (p < 0) lambda follows the work-equivalent plastic strain dW / (r_f eta ft) on the
+  softening branch, at the uniaxial-tension rate of the same eta (``_tensile_band_rate``), and at the
+  pressure cut-off that strain is the volume opening: every tensile path, not only the uniaxial
+  one, then dissipates (G - g_pre h) / h per unit volume after the peak (a laterally held crack band
+  at the cut-off dissipated 0.5-0.75 Gf with Release III's rate (1 + p/ft)^-b2, which grows without
+  bound towards the cut-off, and the volumetric b3 term, which the band did not scale). Uniaxial
+  tension follows the same path as with the strain-driven rate.
   Beyond lambda_z (the residual surface) lambda grows at the raw rate, so the normalised damage
   delta = 2 lambda/(lambda + lambda_m) that triggers the FE -> RK conversion keeps its raw meaning
   there. In compression the factor fades linearly back to 1 (the raw rate) between the uuc pressure
@@ -76,7 +83,8 @@ the snap-back of the single point (it needs a factor below about 0.1-0.2 at 20-8
 The effective plastic strain that drives the damage is the norm of the whole plastic strain
 increment, sqrt(2/3 deps_p : deps_p) = dmu sqrt(1 + 2 dil^2 / 9) (Malvar et al. 1997; the paper's
 Eq. 27): the radial deviatoric flow and the dilatant volume dil dmu. Beyond the tensile pressure
-cut-off the volume opening drives the volumetric (b3) term of the damage instead.
+cut-off the volume opening drives the volumetric (b3) term of the damage instead (raw model; with the
+tensile crack band the opening is the work-equivalent strain on the softening branch).
 """
 from __future__ import annotations
 
@@ -156,6 +164,7 @@ N_HISTORY = 8
 
 _SQRT27_2 = 1.5 * math.sqrt(3.0)
 _SQRT3_2 = 0.5 * math.sqrt(3.0)
+_ETA_FLOOR = 1.0e-3  # floor of eta in the work-equivalent strain dW / (rf eta ft) (why: eta -> 0 at lambda_z)
 _BASE_FLOOR = 0.01   # floor of 1 + p/(r_f ft) in the damage rate (why: it vanishes at the cut-off)
 
 
@@ -716,6 +725,30 @@ def _soft_scale_c(params, elem_length):
 
 
 @numba.njit(cache=True)
+def _von_mises(d0, d1, d2, d3, d4, d5):
+    """sqrt(3 J2) of a deviator in Voigt order (Pa)."""
+    return math.sqrt(1.5 * (d0 * d0 + d1 * d1 + d2 * d2) + 3.0 * (d3 * d3 + d4 * d4 + d5 * d5))
+
+
+@numba.njit(cache=True)
+def _tensile_band_rate(params, eta, rf, soft):
+    """dlambda per unit work-equivalent plastic strain dW / (rf eta ft) on the tensile softening branch.
+
+    It is the uniaxial-tension rate at the same eta, soft c(p_u) norm_u / (1 + dil_u / 3), with
+    p_u = -rf eta ft / 3 the uniaxial pressure, dil_u = 1.5 omega its dilatancy and (1 + dil_u / 3) dmu
+    its axial plastic strain. Why: then d lambda / dW is a function of lambda alone, so every path
+    (uniaxial, a laterally held crack at the pressure cut-off, hydrostatic tension) dissipates the same
+    g_post / soft per unit volume after the peak as the uniaxial calibration, and uniaxial tension is
+    the calibrated path exactly. Release III's own rate (1 + p/ft)^-b2 grows without bound towards the
+    cut-off p = -eta ft: a laterally held band cell dissipated 0.5-0.75 Gf.
+    """
+    dil_u = 1.5 * params[P_OMEGA]
+    base = 1.0 - eta / 3.0
+    return (soft * math.sqrt(1.0 + (2.0 / 9.0) * dil_u * dil_u)
+            / ((1.0 + dil_u / 3.0) * rf * base ** params[P_B2]))
+
+
+@numba.njit(cache=True)
 def _confined_fade(params, ps, soft_c):
     """Compressive crack-band factor at scaled pressure ps: soft_c up to the uuc pressure f'c/3, then
     linearly back to 1 (the raw rate) at P_P_FADE. Why: a band calibrated on the uuc path slows the
@@ -812,8 +845,12 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
         ps = p / rf
         ratio = q_tr / abs(p_tr) if p_tr != 0.0 else 1.0
         f_d = 1.0 - ratio / 0.1 if ratio < 0.1 else 0.0
-        lam += (dmu * _damage_rate(params, ps, rf, soft_scale, 1.0, lam_m <= lam < params[P_LAMBDA_Z])
-                + params[P_B3] * f_d * params[P_KD] * d_open)
+        if params[P_GF] > 0.0 and elem_length > 0.0 and lam_m <= lam < params[P_LAMBDA_Z]:
+            # tensile crack band: the opening is the work-equivalent strain (work rf eta ft d_open)
+            lam += _tensile_band_rate(params, eta0, rf, soft_scale) * d_open
+        else:
+            lam += (dmu * _damage_rate(params, ps, rf, soft_scale, 1.0, lam_m <= lam < params[P_LAMBDA_Z])
+                    + params[P_B3] * f_d * params[P_KD] * d_open)
         p, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min)
     else:
         # Lode angle: cos(3 theta) = (3 sqrt3 / 2) J3 / J2^1.5, theta = 0 on the tensile meridian
@@ -853,6 +890,19 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
             c_h = norm * _damage_rate(params, ps, rf, 1.0, 1.0, False)
             if ps >= 0.0:
                 c_s = c_h * _confined_fade(params, ps, _soft_scale_c(params, elem_length))
+            elif params[P_GF] > 0.0 and elem_length > 0.0:
+                # tensile crack band: lambda follows the work-equivalent strain dW / (rf eta ft), the
+                # plastic work per dmu being q + |p| dil (radial flow and dilatant opening) at the stress
+                # the step starts from (on the surface when already plastic: smoother than the trial
+                # stress near the cut-off), at least q_tr / 2 (a return to the apex, q = 0, dissipates
+                # the trial deviator's energy q_tr dmu / 2; without it an apex point never damages
+                # further); eta = 1 when the step starts before the peak
+                eta_s = eta0 if lam >= lam_m else 1.0
+                q_old = _von_mises(stress[0] + p_old, stress[1] + p_old, stress[2] + p_old,
+                                   stress[3], stress[4], stress[5])
+                work_rate = max(q_old, 0.5 * q_tr) + max(-p_old, 0.0) * dil
+                c_s = (_tensile_band_rate(params, eta_s, rf, _soft_scale(params, elem_length)) * work_rate
+                       / (rf * params[P_FT] * max(eta_s, _ETA_FLOOR)))
             else:
                 c_s = c_h * _soft_scale(params, elem_length)
             rates = (c_h, c_s, c_h)
