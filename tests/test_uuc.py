@@ -441,24 +441,43 @@ def _tension_run(tmp_path_factory, name, **values):
     return _run(tmp_path_factory, name, **values)
 
 
-def test_tension_weak_layer_peak_and_crack_band(tmp_path_factory):
+@pytest.mark.parametrize("cells", [4, 8])
+def test_tension_weak_layer_peak_and_crack_band(tmp_path_factory, cells):
     """Pulled with frictionless ends, the cube fails in its weak layer (one cell layer at mid-height,
-    f'c x 0.9) at that layer's tensile strength; the crack band makes the layer dissipate a
-    fracture energy of the order of Gf, where the raw rate dissipates a fixed energy per volume.
+    f'c x 0.9) at that layer's tensile strength, and the crack band makes the cube dissipate the
+    layer's fracture energy per unit cross-section at every cell size, where the raw rate dissipates a
+    fixed energy per volume.
 
-    Measured (8 cells): 0.74 Gf regularised, 0.29 Gf raw. The band is not exactly Gf in the mesh:
-    the cracking layer is held laterally by its neighbours and opens at the tensile pressure cut-off,
-    a path the uniaxial calibration of the band does not cover (see README, K&C)."""
-    s, _ = _tension_run(tmp_path_factory, "uut_band")
-    s_raw, _ = _tension_run(tmp_path_factory, "uut_raw", regularization=False)
+    The cracking layer is held laterally by its neighbours and opens at the tensile pressure cut-off,
+    not along the uniaxial path of the band's calibration; the band's damage follows the work-equivalent
+    strain, so it still dissipates Gf (README, K&C). Measured: 1.024 and 1.036 Gf at 4 and 8 cells, the
+    weak layer itself 1.010 and 1.008 Gf (the rest is pre-peak plastic work elsewhere); raw 0.29 Gf."""
+    s, _ = _tension_run(tmp_path_factory, f"uut_band{cells}", cells=cells)
     weak = KCCConcrete.from_fc(0.9 * FC)
     assert s["status"] == "completed"
     assert s["peak_ratio"] == pytest.approx(weak.ft / FC, rel=0.015)
     assert abs(s["final_load_over_peak"]) < 0.02
-    quarter = (SIDE / 2) ** 2
     gf = weak.tensile_fracture_energy
     assert s["model"]["tensile_fracture_energy"] == pytest.approx(KCCConcrete.from_fc(FC).tensile_fracture_energy)
-    band = s["energies"]["internal"] / quarter
-    raw = s_raw["energies"]["internal"] / quarter
-    assert 0.6 * gf < band < 1.0 * gf, band / gf
-    assert raw < 0.35 * gf, raw / gf
+    assert s["model"]["weak_layer_tensile_fracture_energy"] == pytest.approx(gf, rel=1e-12)
+    quarter = (SIDE / 2) ** 2
+    dissipated = s["dissipated_energy_per_area_J_m2"]
+    # nothing is left stored at zero load: the dissipation is the internal energy
+    assert dissipated == pytest.approx(s["energies"]["internal"] / quarter, rel=1e-3)
+    assert dissipated == pytest.approx(gf, rel=0.05), dissipated / gf
+    # the work of the load is that plus the hourglass energy (and a little kinetic)
+    e = s["energies"]
+    assert s["work_of_fracture_J_m2"] == pytest.approx((e["internal"] + e["hourglass"] + e["kinetic"]
+                                                        + e["bulk_viscosity"]) / quarter, rel=1e-2)
+    if cells == 8:
+        s_raw, _ = _tension_run(tmp_path_factory, "uut_raw", regularization=False)
+        assert s_raw["dissipated_energy_per_area_J_m2"] < 0.35 * gf
+
+
+@pytest.mark.slow
+def test_tension_crack_band_at_16_cells(tmp_path_factory):
+    """The third cell size of the tension check (16 cells, 20 s; 4 and 8 run in the default suite):
+    measured 1.053 Gf for the cube, 1.006 Gf in the weak layer."""
+    s, _ = _tension_run(tmp_path_factory, "uut_band16", cells=16)
+    gf = KCCConcrete.from_fc(0.9 * FC).tensile_fracture_energy
+    assert s["dissipated_energy_per_area_J_m2"] == pytest.approx(gf, rel=0.08)

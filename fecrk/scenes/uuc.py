@@ -365,15 +365,32 @@ class UUC(Scene):
         e = result.summary["energies"]
         out["bulk_viscosity_to_internal"] = e["bulk_viscosity"] / e["internal"] if e["internal"] > 0 else 0.0
         out["hourglass_to_internal"] = e["hourglass"] / e["internal"] if e["internal"] > 0 else 0.0
+        # K&C dissipation of the whole cube per unit cross-section: the stress work of the points less
+        # what they would give back on unloading (hourglass and bulk-viscosity energy left out)
+        stored = solver.comm.allreduce(self._recoverable_energy(solver))
+        out["dissipated_energy_per_area_J_m2"] = (self.load_factor * (e["internal"] - stored) / self.area)
+        out["work_of_fracture_J_m2"] = float(np.sum(0.5 * (h["axial_load"][1:] + h["axial_load"][:-1])
+                                                    * np.diff(h["deflection"]))) / self.area
+        weak = self.config["weak_layer_ratio"]
         out["model"] = dict(symmetry=self.config["symmetry"], load_factor=self.load_factor,
                             youngs_modulus=self.material().youngs_modulus, area=self.area,
                             cell_length=self.config["side"] / self.config["cells"],
                             tensile_fracture_energy=self.material().tensile_fracture_energy,
-                            compressive_fracture_energy=self.material().compressive_fracture_energy)
+                            compressive_fracture_energy=self.material().compressive_fracture_energy,
+                            weak_layer_tensile_fracture_energy=(self.material(weak).tensile_fracture_energy
+                                                                if weak < 1.0 else None))
         self._plot(h, os.path.join(result.output_dir, "load_deflection.png"), solver.comm)
         if solver.contributor("hex-rk") is not None:
             out.update(self.conversion_results(solver, result, h, out))
         return out
+
+    def _recoverable_energy(self, solver) -> float:
+        """Elastic energy (J) the local K&C points would give back on unloading now, with their current
+        unloading moduli (the point driver's measure, times the current cell volume)."""
+        from fecrk.materials.pointdriver import _elastic_energy
+        st = solver.state
+        return float(sum(_elastic_energy(st.params[st.part[i]], st.stress[i], st.history[i]) * st.volume[i]
+                         for i in range(st.stress.shape[0])))
 
     def curve_results(self, h: dict) -> dict:
         """Peak, post-peak and quasi-static measures from a history dict."""
@@ -382,7 +399,9 @@ class UUC(Scene):
         i = int(np.argmax(load))
         d_pk = float(d[i])
         post = float(np.interp(2.0 * d_pk, d, load)) if 2.0 * d_pk <= d[-1] else None   # not reached
-        # area under the load-deflection curve past the peak, per unit cross-section (J/m^2)
+        # area under the load-deflection curve past the peak, per unit cross-section (J/m^2). Not the
+        # fracture energy of a tension test: it leaves out the band's pre-peak work and is reduced by the
+        # elastic energy the rest of the cube gives back (dissipated_energy_per_area_J_m2 is that)
         post_energy = float(np.sum(0.5 * (load[i + 1:] + load[i:-1]) * np.diff(d[i:]))) / self.area
         half = np.flatnonzero(load[i:] <= 0.5 * load[i])
         after = h["time"] >= self.config["ramp_time"]
