@@ -371,6 +371,34 @@ def test_fracture_energy_regularisation(mat, h):
     assert s["dissipated_energy_density_J_m3"] * h == pytest.approx(gf, rel=0.05)
 
 
+def _held_tension_dissipation(material, h, lateral_ratio, d_axial=4.5e-6):
+    """Energy per unit area (J/m^2) of one point pulled axially in strain increments d_axial with the
+    lateral strains at lateral_ratio x the axial ones (0: held laterally, 1: hydrostatic tension),
+    until the stress is gone: stress work less the recoverable energy at the end, times h."""
+    from fecrk.materials.pointdriver import _elastic_energy
+    stress, hist = np.zeros(6), material.initial_history()
+    deps = np.array([lateral_ratio, lateral_ratio, 1.0, 0.0, 0.0, 0.0]) * d_axial
+    work = 0.0
+    for _ in range(int((8 * material.tensile_fracture_energy / (h * material.ft) + 3e-4) / d_axial)):
+        old = stress.copy()
+        kcc_update(material.params, stress, hist, deps, 1e-6, h)
+        work += float(np.sum(0.5 * (stress + old)[:3] * deps[:3]))
+    assert np.all(np.abs(stress) < 1e-3 * material.ft)
+    return (work - _elastic_energy(material.params, stress, hist)) * h
+
+
+@pytest.mark.parametrize("h", [0.01, 0.025])
+@pytest.mark.parametrize("lateral_ratio", [0.0, 1.0])
+def test_crack_band_off_the_uniaxial_path(mat, h, lateral_ratio):
+    """A cell held laterally (the crack band of a mesh: it reaches the tensile pressure cut-off and
+    opens there in hydrostatic tension) and a cell in hydrostatic tension dissipate Gf per unit area
+    too: the band's damage follows the work-equivalent strain dW / (rf eta ft). Measured 0.994 / 0.986
+    held (h = 10 / 25 mm) and 0.980 / 1.004 hydrostatic; the strain-driven band with Release III's
+    rate (1 + p/ft)^-b2 gave 0.31-0.52 held (0.9 x 39.9 MPa, h = 9.4-37.5 mm)."""
+    gf = mat.tensile_fracture_energy
+    assert _held_tension_dissipation(mat, h, lateral_ratio) == pytest.approx(gf, rel=0.05)
+
+
 def test_raw_tension_is_not_objective():
     """Without the crack band the dissipation per volume is fixed, so per unit area it grows with h."""
     raw = KCCConcrete.from_fc(FC, regularization=False)
