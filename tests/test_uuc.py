@@ -451,7 +451,7 @@ def test_tension_weak_layer_peak_and_crack_band(tmp_path_factory, cells):
     The cracking layer is held laterally by its neighbours and opens at the tensile pressure cut-off,
     not along the uniaxial path of the band's calibration; the band's damage follows the work-equivalent
     strain, so it still dissipates Gf (README, K&C). Measured: 1.024 and 1.036 Gf at 4 and 8 cells, the
-    weak layer itself 1.010 and 1.008 Gf (the rest is pre-peak plastic work elsewhere); raw 0.29 Gf."""
+    weak layer itself 1.010 and 1.008 Gf (the rest is pre-peak plastic work elsewhere); raw 0.22 Gf at 8."""
     s, _ = _tension_run(tmp_path_factory, f"uut_band{cells}", cells=cells)
     weak = KCCConcrete.from_fc(0.9 * FC)
     assert s["status"] == "completed"
@@ -477,7 +477,7 @@ def test_tension_weak_layer_peak_and_crack_band(tmp_path_factory, cells):
 @pytest.mark.slow
 def test_tension_crack_band_at_16_cells(tmp_path_factory):
     """The third cell size of the tension check (16 cells, 20 s; 4 and 8 run in the default suite):
-    measured 1.053 Gf for the cube, 1.006 Gf in the weak layer."""
+    measured 1.052 Gf for the cube, 1.006 Gf in the weak layer."""
     s, _ = _tension_run(tmp_path_factory, "uut_band16", cells=16)
     gf = KCCConcrete.from_fc(0.9 * FC).tensile_fracture_energy
     assert s["dissipated_energy_per_area_J_m2"] == pytest.approx(gf, rel=0.08)
