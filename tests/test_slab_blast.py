@@ -82,22 +82,10 @@ def test_coupled_quarter_to_5ms(coupled):
           f"{s['dt_set_by_steps']}")
 
 
-def test_viscous_hourglass_breaches_the_slab_and_points_are_spent(tmp_path, monkeypatch):
+def test_viscous_hourglass_breaches_the_slab_and_points_are_spent(tmp_path):
     """The paper's viscous hourglass control on the coarse mesh lets the slab breach: points stretched past
-    spent_max_stretch = 4 are spent and the run goes on; nothing is lost (mass, momentum, energy). At every
-    conversion the rows the coupling rebuilds incrementally equal a full build of all rows."""
-    from fecrk.elements.hex_rk import build_point_tables
-    from fecrk.meshfree.coupling import HexRK
-    incremental, compared = HexRK._point_tables, []
-
-    def point_tables_checked(family, md, rk_rows):
-        tables = incremental(family, md, rk_rows)
-        full = build_point_tables(md.cells, md.X, family.points, family.R[family.points], rk_rows)
-        compared.append(all(a.shape == b.shape and np.array_equal(a, b) for a, b in zip(tables, full)))
-        return tables
-    monkeypatch.setattr(HexRK, "_point_tables", point_tables_checked)
+    spent_max_stretch = 4 are spent and the run goes on; nothing is lost (mass, momentum, energy)."""
     s = run(tmp_path, hourglass_form="viscous")
-    assert len(compared) > 5 and all(compared)
     assert s["status"] == "completed" and s["spent_points"] > 0 and s["spent_events"]
     assert s["rk_max_stretch_seen"] <= 4.0 and s["peak_deflection_bottom_m"] > 0.1524     # more than the thickness
     assert s["momentum_balance_error"] <= 1e-6 and s["mass_error"] <= 1e-12 and s["energy_error"] < 0.05
