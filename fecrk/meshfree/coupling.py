@@ -350,46 +350,14 @@ class HexRK(ForceContributor):
         self.store.fe_points = np.flatnonzero(self.R == 0.0).astype(np.int64)
         rk_rows = self._rk_rows(md, self.points)         # collective under MPI, even with no points here
         if self.points.size:
+            self.tables = build_point_tables(md.cells, md.X, self.points, self.R[self.points], rk_rows)
             if self.integration == "vci":
-                self.tables = build_point_tables(md.cells, md.X, self.points, self.R[self.points], rk_rows)
                 self._apply_vci()
-            else:
-                self.tables = self._point_tables(md, rk_rows)
         else:
             self.tables = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0),
                            np.zeros((0, 3)), np.zeros(0))
         self.rows = np.arange(self.points.size, dtype=np.int64)
         self.rk_neighbours = int(self.tables[0][-1])
-
-    def _point_tables(self, md, rk_rows):
-        """The blended rows of :attr:`points` (Gauss integration). A row depends only on its point, its R and
-        the reference mesh, so the rows of the last build whose point and R are unchanged are copied, and
-        only new points and points whose R grew are built: the same tables, at the cost of what changed."""
-        points, R = self.points, self.R[self.points]
-        last = getattr(self, "_tables_for", None)
-        if last is None:
-            tables = build_point_tables(md.cells, md.X, points, R, rk_rows)
-        else:
-            old_points, old_R, old = last
-            at = np.minimum(np.searchsorted(old_points, points), max(old_points.size - 1, 0))
-            same = (old_points[at] == points) & (old_R[at] == R) if old_points.size else np.zeros(points.size, bool)
-            built = np.flatnonzero(~same)
-            rk_off, rk_nodes, rk_psi, rk_dpsi = rk_rows[:4]
-            _, sub_off, sub_nodes, sub_psi, sub_dpsi = select_rows((points, rk_off, rk_nodes, rk_psi, rk_dpsi), ~same)
-            new = build_point_tables(md.cells, md.X, points[built], R[built], (sub_off, sub_nodes, sub_psi, sub_dpsi))
-            # row k comes from the last tables (row at[k]) or from the new ones (its rank among the built)
-            counts = np.where(same, np.diff(old[0])[at], 0)
-            starts = np.where(same, old[0][:-1][at], 0)
-            counts[built] = np.diff(new[0])
-            starts[built] = new[0][:-1] + old[0][-1]
-            index = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) + np.arange(counts.sum())
-            offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-            volume0 = np.where(same, old[4][at], 0.0)
-            volume0[built] = new[4]
-            tables = (offsets, np.concatenate([old[1], new[1]])[index], np.concatenate([old[2], new[2]])[index],
-                      np.concatenate([old[3], new[3]])[index], volume0)
-        self._tables_for = (points, R, tables)
-        return tables
 
     def _apply_vci(self):
         """Variationally consistent gradients (fecrk.meshfree.vci): a uniform stress leaves no interior force."""
@@ -629,7 +597,6 @@ class HexRK(ForceContributor):
         self.spent_events = [tuple(e) for e in meta.get(f"spent_events_rank{rank}", [])]
         self.min_jacobian_seen, self.max_stretch_seen = meta.get(f"spent_extremes_rank{rank}", [np.inf, 1.0])
         self._rk_cache = None
-        self._tables_for = None
         comm = self.mesh.comm
         self._triggered = self.centroids[self.store.triggered > 0.0]
         if comm.size > 1:
