@@ -38,41 +38,50 @@ def read_section(path: str, times, damage: str = "delta", plane_y: float = 0.0, 
     import h5py
     out = []
     with h5py.File(path, "r") as f:
-        X = f["Mesh/mesh/geometry"][...]
-        cells = f["Mesh/mesh/topology"][...].astype(np.int64)
+        geometry = f["Mesh/mesh/geometry"]
+        topology = f["Mesh/mesh/topology"]
         func = f["Function"]
-        on_plane = np.abs(X[:, 1] - plane_y) < tol
-        count = on_plane[cells].sum(axis=1)
-        plane_cells = np.flatnonzero(count == 4)
+        on_plane = np.abs(geometry[:, 1] - plane_y) < tol
+        # the plane cells, found block by block: only the plane's rows are kept (post-processing runs after
+        # the solve with the solver still alive, so a whole-mesh copy here would set the run's peak memory)
+        block = 1 << 13
+        plane_cells, faces = [], []
+        for start in range(0, topology.shape[0], block):
+            rows = np.asarray(topology[start:start + block], dtype=np.int64)
+            hits = np.flatnonzero(on_plane[rows].sum(axis=1) == 4)
+            plane_cells.append(start + hits)
+            faces += [c[on_plane[c]] for c in rows[hits]]
+        plane_cells = np.concatenate(plane_cells)
         if plane_cells.size == 0:
             raise ValueError(f"{path}: no cell has a face on the plane y = {plane_y} m")
-        faces = np.array([c[on_plane[c]] for c in cells[plane_cells]])          # (m, 4) node ids
+        faces = np.array(faces)                                                  # (m, 4) node ids
+        plane_nodes = np.unique(faces)
+        X = geometry[plane_nodes]                # the plane nodes only (h5py reads increasing indices)
+        faces = np.searchsorted(plane_nodes, faces)                              # into plane_nodes
         # order each face's nodes around its centre in the reference (x, z) plane
         centre = X[faces][:, :, [0, 2]].mean(axis=1)
         ang = np.arctan2(X[faces][:, :, 2] - centre[:, None, 1], X[faces][:, :, 0] - centre[:, None, 0])
         faces = np.take_along_axis(faces, np.argsort(ang, axis=1), axis=1)
-        plane_nodes = np.unique(faces)
         available = _times(func["displacement"])
+
+        def plane_values(name, key):
+            return func[name][key][plane_cells][:, 0] if name in func else np.zeros(plane_cells.size)
         for t_want in times:
             t, key = min(available, key=lambda tk: abs(tk[0] - t_want))
-            u = func["displacement"][key][...]
-            R = func["coupling"][key][...][:, 0] if "coupling" in func else np.zeros(cells.shape[0])
-            spent = func["spent"][key][...][:, 0] if "spent" in func else np.zeros(cells.shape[0])
-            dmg = func[damage][key][...][:, 0] if damage in func else np.zeros(cells.shape[0])
-            x = X + u
+            x = X + func["displacement"][key][plane_nodes]
             # cells of a part without the damage variable (a projectile) have NaN: drawn as undamaged
-            Rp, sp, dp = R[plane_cells], spent[plane_cells] != 0.0, np.nan_to_num(dmg[plane_cells])
-            node_damage = np.zeros(X.shape[0])
-            node_rk = np.zeros(X.shape[0], dtype=bool)
-            node_live = np.zeros(X.shape[0], dtype=bool)
+            Rp, sp = plane_values("coupling", key), plane_values("spent", key) != 0.0
+            dp = np.nan_to_num(plane_values(damage, key))
+            node_damage = np.zeros(plane_nodes.size)
+            node_rk = np.zeros(plane_nodes.size, dtype=bool)
+            node_live = np.zeros(plane_nodes.size, dtype=bool)
             for k in range(4):
                 np.maximum.at(node_damage, faces[:, k], dp)
                 node_rk[faces[Rp > 0.0, k]] = True
                 node_live[faces[~sp, k]] = True
             out.append(dict(t=t, faces=x[faces][:, :, [0, 2]], face_damage=dp, face_fe=(Rp == 0.0) & ~sp,
-                            nodes_xz=x[plane_nodes][:, [0, 2]], node_damage=node_damage[plane_nodes],
-                            node_rk=node_rk[plane_nodes] & node_live[plane_nodes],
-                            node_spent=~node_live[plane_nodes]))
+                            nodes_xz=x[:, [0, 2]], node_damage=node_damage, node_rk=node_rk & node_live,
+                            node_spent=~node_live))
     return out
 
 
