@@ -348,16 +348,55 @@ class HexRK(ForceContributor):
         # to the FE family at a later conversion (it would be integrated again, its trigger would fire every
         # step, and its cell, crushed beyond use, would stop the run at its FE corner check)
         self.store.fe_points = np.flatnonzero(self.R == 0.0).astype(np.int64)
-        rk_rows = self._rk_rows(md, self.points)         # collective under MPI, even with no points here
+        # A table row depends only on its point's RK row and R: rows whose R did not change are kept as they
+        # are (bit for bit what a rebuild gives) and only new points and points whose R rose are built
+        # (vci corrects all rows together: always a full build there)
+        kept_points, kept_rows = self._unchanged_rows()
+        build = self.points if kept_points is None else np.setdiff1d(self.points, kept_points, assume_unique=True)
+        rk_rows = self._rk_rows(md, build)         # collective under MPI, even with no points here
         if self.points.size:
-            self.tables = build_point_tables(md.cells, md.X, self.points, self.R[self.points], rk_rows)
+            fresh = build_point_tables(md.cells, md.X, build, self.R[build], rk_rows) if build.size else None
+            if kept_points is None:
+                self.tables = fresh
+            else:
+                old, self.tables = self.tables, None           # the old tables go as soon as they are copied
+                self.tables = merge_tables(self.points, kept_points, kept_rows, old, build, fresh)
+                del old
             if self.integration == "vci":
                 self._apply_vci()
         else:
             self.tables = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0),
                            np.zeros((0, 3)), np.zeros(0))
+        self._table_points = self.points
+        self._table_R = self.R[self.points]
+        self._prune_rk_cache()
         self.rows = np.arange(self.points.size, dtype=np.int64)
         self.rk_neighbours = int(self.tables[0][-1])
+
+    def _unchanged_rows(self):
+        """(points, their rows in the current tables) of the points that keep their table row: still RK /
+        coupled, with the R their row was built with; (None, None) when the tables are to be built anew."""
+        table_points = getattr(self, "_table_points", None)
+        if table_points is None or self.integration == "vci" or table_points.size == 0:
+            return None, None
+        position = np.searchsorted(table_points, self.points)
+        position[position == table_points.size] = 0
+        same = (table_points[position] == self.points) & (self._table_R[position] == self.R[self.points])
+        return self.points[same], position[same]
+
+    def _prune_rk_cache(self):
+        """Drop the cached RK rows no rebuild will ask for again: points at R = 1 (R never decreases, so
+        their table row is kept) and spent points (they never come back)."""
+        cached = getattr(self, "_rk_cache", None)
+        if cached is None or self.integration == "vci":
+            return
+        keep = (self.R[cached[0]] < 1.0) & (self.store.spent[cached[0]] == 0.0)
+        if keep.all():
+            return
+        cached = select_rows(cached, keep)
+        self._rk_cache = cached
+        self._has_row[:] = False
+        self._has_row[cached[0]] = True
 
     def _apply_vci(self):
         """Variationally consistent gradients (fecrk.meshfree.vci): a uniform stress leaves no interior force."""
@@ -597,6 +636,7 @@ class HexRK(ForceContributor):
         self.spent_events = [tuple(e) for e in meta.get(f"spent_events_rank{rank}", [])]
         self.min_jacobian_seen, self.max_stretch_seen = meta.get(f"spent_extremes_rank{rank}", [np.inf, 1.0])
         self._rk_cache = None
+        self._table_points = None         # R and the spent flags come from the checkpoint: build every row
         comm = self.mesh.comm
         self._triggered = self.centroids[self.store.triggered > 0.0]
         if comm.size > 1:
@@ -701,3 +741,42 @@ def merge_rows(a, b):
     index = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) + np.arange(counts.sum())
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     return points[order], offsets, nodes[index], psi[index], dpsi[index]
+
+
+@numba.njit(cache=True)
+def _copy_rows(src_offsets, src_nodes, src_psi, src_dpsi, src_rows, out_offsets, out_rows, out_nodes, out_psi,
+               out_dpsi):
+    """Row ``src_rows[j]`` of a CSR source into row ``out_rows[j]`` of the output (``out_offsets`` complete)."""
+    for j in range(src_rows.shape[0]):
+        r = src_rows[j]
+        s0 = src_offsets[r]
+        o = out_offsets[out_rows[j]]
+        for e in range(src_offsets[r + 1] - s0):
+            out_nodes[o + e] = src_nodes[s0 + e]
+            out_psi[o + e] = src_psi[s0 + e]
+            for i in range(3):
+                out_dpsi[o + e, i] = src_dpsi[s0 + e, i]
+
+
+def merge_tables(points, kept_points, kept_rows, old, built_points, built):
+    """Point tables ``(offsets, nodes, psi, dpsi_dX, volume0)`` of sorted ``points`` from rows ``kept_rows`` of
+    the tables ``old`` (for ``kept_points``) and the tables ``built`` of ``built_points`` (None when empty);
+    the two point sets are disjoint and together make ``points``. Each output array is allocated once."""
+    sources = [(kept_points, old, kept_rows)]
+    if built is not None:
+        sources.append((built_points, built, np.arange(built_points.size, dtype=np.int64)))
+    counts = np.zeros(points.size, dtype=np.int64)
+    volume0 = np.empty(points.size)
+    where = []
+    for src_points, tables, rows in sources:
+        at = np.searchsorted(points, src_points)
+        counts[at] = tables[0][rows + 1] - tables[0][rows]
+        volume0[at] = tables[4][rows]
+        where.append(at)
+    offsets = np.zeros(points.size + 1, dtype=np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    nnz = int(offsets[-1])
+    nodes, psi, dpsi = np.empty(nnz, dtype=np.int64), np.empty(nnz), np.empty((nnz, 3))
+    for (src_points, tables, rows), at in zip(sources, where):
+        _copy_rows(tables[0], tables[1], tables[2], tables[3], rows, offsets, at, nodes, psi, dpsi)
+    return offsets, nodes, psi, dpsi, volume0
