@@ -25,6 +25,20 @@ def load_toml(path: str) -> tuple:
     return name, data
 
 
+def release_free_heap() -> None:
+    """Give the heap pages that are free back to the operating system (glibc's ``malloc_trim``; a no-op
+    elsewhere). Building the mesh (gmsh, DOLFINx) and the solver frees tens of MB of small blocks that
+    would otherwise stay resident for the whole run and under the post-processing (docs/slab_blast.md,
+    "Memory"); results do not change."""
+    import ctypes
+    import ctypes.util
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim(ctypes.c_size_t(0))
+    except (OSError, AttributeError):        # not glibc: nothing to give back this way
+        pass
+
+
 def prepare(scene: str, values: dict = None):
     """Validated scene instance from a scene name or a ``.toml`` path plus overriding values."""
     values = dict(values or {})
@@ -49,6 +63,7 @@ def run_scene(scene, values: dict = None, output_dir: str = None, comm=MPI.COMM_
     instance = scene if hasattr(scene, "build") else prepare(scene, values)
     model, options, probes = instance.build(comm, output_dir)
     solver = ExplicitSolver(model, options, scene=instance.name, probes=probes, config=instance.config)
+    release_free_heap()                      # the mesh generator's and the set-up's temporaries
     started = []
 
     def _start():
@@ -65,6 +80,7 @@ def run_scene(scene, values: dict = None, output_dir: str = None, comm=MPI.COMM_
             summary["config"] = instance.config
             io.write_summary(path, summary, comm)
         raise
+    release_free_heap()                      # the run's last temporaries, before the pictures
     extra = instance.postprocess(solver, result)
     result.summary.update(extra)
     result.summary["config"] = instance.config
