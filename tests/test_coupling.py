@@ -197,3 +197,28 @@ def test_node_classes_kernel_matches_scatter_max_min():
     coupling._node_classes_into(cells, R, np.empty(70), np.empty(70), classes)
     np.testing.assert_array_equal(classes, expected)
     assert set(classes[:60]) == {coupling.NODE_FE, coupling.NODE_COUPLED, coupling.NODE_RK}
+
+
+def test_conversion_keeps_unchanged_rows_bit_for_bit():
+    """After a coupled run with many conversions (each rebuilding only the rows of new points and of points
+    whose R rose), the RK/coupled point tables equal those of one full rebuild exactly, and the row cache
+    holds only the points at 0 < R < 1 that can still change (the coarse slab with the raw compression and
+    viscous hourglass control: 13 conversions, 353 RK points, 19 of them spent, in about a second)."""
+    from fecrk.run import run_scene
+    solver, result = run_scene("slab-blast", dict(cells_xy=16, cells_z=4, compressive_band=False,
+                                                  hourglass_form="viscous", progress_interval=0))
+    rk = solver.contributor("hex-rk")
+    assert len(rk.conversion_events) > 5 and rk.points.size > 100 and result.summary["spent_points"] > 0
+    incremental, rows, points = rk.tables, rk.rows.copy(), rk.points.copy()    # rows: points spent since stay out
+    cached = rk._rk_cache[0]
+    assert np.all((rk.R[cached] > 0.0) & (rk.R[cached] < 1.0))
+    rk._rk_cache, rk._table_points = None, None          # as after a restart: every row built anew
+    rk._rebuild()
+    assert np.array_equal(rk.points, points)
+    full = rk.tables
+    offsets = incremental[0]
+    index = np.concatenate([np.arange(offsets[r], offsets[r + 1]) for r in rows])
+    assert np.array_equal(np.diff(full[0]), np.diff(offsets)[rows])
+    for name, k in (("nodes", 1), ("psi", 2), ("dpsi_dX", 3)):
+        assert incremental[k].dtype == full[k].dtype and np.array_equal(incremental[k][index], full[k]), name
+    assert np.array_equal(incremental[4][rows], full[4])
