@@ -1,4 +1,5 @@
-"""Calling a compiled kernel every step without numba's per-call type dispatch (numba specifics, here only).
+"""numba specifics, here only: calling a compiled kernel every step without numba's per-call type dispatch,
+and the compile options of the SIMD batch loops.
 
 numba's dispatcher types every argument of every call. Arrays take a C fast path; a tuple of arrays is
 typed through its fingerprint and a cache lookup, and on numba 0.56 that lookup misses for tuples of
@@ -11,6 +12,23 @@ from then on.
 from __future__ import annotations
 
 import numba
+
+
+def simd_batch(func):
+    """``numba.njit`` for a SIMD batch loop over the structure-of-arrays scratch (cached, numpy error
+    model, no NRT reference counting).
+
+    numba increfs and decrefs an array wherever a numba-inlined helper (``inline="always"``) binds it, so
+    a batch loop that hands ``w`` to such helpers holds ``NRT_incref`` / ``NRT_decref`` calls per
+    iteration. numba 0.56 (legacy pass manager) inlines in its first, cheap pass and prunes those pairs
+    before the full -O3 pass, so its loop vectoriser never sees them. numba >= 0.57 runs the cheap pass
+    at -O0 of LLVM's new pass manager (always-inline only) and appends the pruning to the end of the
+    -O3 pipeline, after the loop vectoriser: "loop not vectorized: call instruction cannot be
+    vectorized", and numba 0.68 ran the kinematics and force phases scalar (docs/current_stack.md, "Speed
+    on the two stacks"). Without NRT the calls are never emitted; the loops allocate nothing, so they
+    need none. The arithmetic is unchanged: results are the same bit for bit.
+    """
+    return numba.njit(cache=True, error_model="numpy", _nrt=False)(func)
 
 
 class StepKernel:

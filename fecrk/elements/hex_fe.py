@@ -22,7 +22,7 @@ import numpy as np
 from fecrk.elements.hex_ops import (cbrt_s, inverse_butterfly_t, jacobian_surely_positive_i, max_face_area_i,
                                     min_corner_jacobian_t, velocity_gradient_i, volume_derivatives_i, walsh_forward_t)
 from fecrk.contributors import ForceContributor
-from fecrk.jit import StepKernel
+from fecrk.jit import StepKernel, simd_batch
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.elastic import P_LAMBDA, P_MU
 from fecrk.materials.dispatch import material_update
@@ -65,11 +65,13 @@ def point_time_step(vol, area, modulus, rho, tr_d, bulk_quadratic, bulk_linear):
 # Cells are processed BATCH at a time in a structure-of-arrays scratch ``w`` (one row of BATCH doubles
 # per quantity, row r of cell c at w[r * BATCH + c]). Gathers, the material call and the scatter are
 # scalar loops; the two arithmetic phases (kinematics, forces) are loops over the batch that LLVM
-# vectorises (4 cells per AVX2 instruction). Three rules keep them vectorisable with numba 0.56:
-# each is its own function with a run-time trip count, it touches no array but ``w`` (one base pointer
-# and compile-time row offsets, so LLVM needs no aliasing checks), and it calls only helpers small
-# enough for LLVM to inline (a call that returns a tuple stops the vectoriser). The arithmetic is the
-# scalar kernel's, operation for operation, so results are bit-for-bit those of one point at a time.
+# vectorises (4 cells per AVX2 instruction). Four rules keep them vectorisable: each is its own function
+# with a run-time trip count, it touches no array but ``w`` (one base pointer and compile-time row
+# offsets, so LLVM needs no aliasing checks), it calls only helpers small enough for LLVM to inline (a
+# call that returns a tuple stops the vectoriser), and it is compiled by :func:`fecrk.jit.simd_batch`
+# (no NRT reference counts: numba >= 0.57 leaves their calls in the loop until after the vectoriser).
+# The arithmetic is the scalar kernel's, operation for operation, so results are bit-for-bit those of
+# one point at a time.
 
 # The batch layout below (BATCH, the ROW_* offsets, SCRATCH_SIZE) and the lane helpers are public: the
 # RK/coupled family (fecrk.elements.hex_rk) runs its 8-node rows and its hourglass forces through the
@@ -263,7 +265,7 @@ def strain_and_rotation(w, c, L, dt, vol_mid):
     lane_set(w, ROW_KFAIL, c, 0.0 if vol_mid > 0.0 else 1.0)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@simd_batch
 def _kinematics(w, nb, dt):
     """SIMD: mid-step volume and velocity gradient, strain increment, Hughes-Winget rotation of the stress."""
     hdt = 0.5 * dt
@@ -293,7 +295,7 @@ def unstrained_rows(w, nb):
         lane_set(w, ROW_LEN, c, 1.0)
 
 
-@numba.njit(cache=True)
+@simd_batch
 def elastic_batch(w, nb):
     """SIMD Hooke increment of :func:`fecrk.materials.elastic.elastic_update` for an all-elastic batch."""
     for c in range(nb):
@@ -328,7 +330,7 @@ def materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, s
         w[ROW_MOD * BATCH + c] = modulus
 
 
-@numba.njit(cache=True, error_model="numpy")
+@simd_batch
 def _forces_batch(w, nb, dt, hourglass, bulk_quadratic, bulk_linear):
     """SIMD: work increments and bulk viscosity, end-of-step geometry, FB hourglass forces, nodal forces,
     the Jacobian bound and the point's stable time step."""
@@ -372,7 +374,7 @@ def _forces_batch(w, nb, dt, hourglass, bulk_quadratic, bulk_linear):
         lane_set(w, ROW_DBV, c, d_bv)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@simd_batch
 def hourglass_forces_batch(w, nb, hourglass, dt):
     """SIMD: the FB viscous hourglass forces alone of the cells in rows ROW_X, ROW_V (an RK point's cell: its
     stress acts through the RK row). Rows ROW_F get the nodal forces, ROW_MEM the new generalised forces, ROW_VOL

@@ -85,6 +85,7 @@ from fecrk.elements.hex_fe import (bulk_pressure, elastic_batch, hourglass_batch
                                    lane_store3, materials_batch, point_time_step, rotate_stress_t,
                                    strain_and_rotation, stress_work_density, unstrained_rows,
                                    work_and_bulk_viscosity)
+from fecrk.jit import simd_batch
 from fecrk.materials.base import KIND_ELASTIC
 from fecrk.materials.elastic import P_LAMBDA, P_MU
 from fecrk.materials.dispatch import material_update
@@ -409,7 +410,7 @@ def _pass2_entry(w, c, m, P, a, g):
             g[6] + np.sqrt(u0 * u0 + u1 * u1 + u2 * u2))
 
 
-@numba.njit(cache=True, error_model="numpy")
+@simd_batch
 def _rows8_kinematics(w, nb, dt):
     """SIMD: end-of-step F and S = sum v (x) dPsi/dX, F_mid = F - dt/2 S, L = S F_mid^-1, strain increment,
     Hughes-Winget rotation, mid-step volume J_mid V0 and length (pass 1 of the scalar loop)."""
@@ -443,7 +444,7 @@ def _rows8_kinematics(w, nb, dt):
         strain_and_rotation(w, c, (L00, L01, L02, L10, L11, L12, L20, L21, L22), dt, j_mid * lane_get(w, ROW_VOL0, c))
 
 
-@numba.njit(cache=True, error_model="numpy")
+@simd_batch
 def _rows8_forces(w, nb, dt, bulk_quadratic, bulk_linear):
     """SIMD: work and bulk viscosity, end-of-step J and F^-1, P = J V0 (sigma - qI) F^-T, the row forces
     P dPsi/dX into rows ROW_F and the time-step sums of g = dPsi/dX . F^-1 (pass 2 of the scalar loop)."""
