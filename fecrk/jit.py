@@ -14,9 +14,9 @@ from __future__ import annotations
 import numba
 
 
-def simd_batch(func):
-    """``numba.njit`` for a SIMD batch loop over the structure-of-arrays scratch (cached, numpy error
-    model, no NRT reference counting).
+def simd_batch(func, cache: bool = True):
+    """``numba.njit`` for a SIMD batch loop over the structure-of-arrays scratch (numpy error model, no
+    NRT reference counting; ``cache`` as numba's).
 
     numba increfs and decrefs an array wherever a numba-inlined helper (``inline="always"``) binds it, so
     a batch loop that hands ``w`` to such helpers holds ``NRT_incref`` / ``NRT_decref`` calls per
@@ -28,7 +28,7 @@ def simd_batch(func):
     on the two stacks"). Without NRT the calls are never emitted; the loops allocate nothing, so they
     need none. The arithmetic is unchanged: results are the same bit for bit.
     """
-    return numba.njit(cache=True, error_model="numpy", _nrt=False)(func)
+    return numba.njit(cache=cache, error_model="numpy", _nrt=False)(func)
 
 
 class StepKernel:

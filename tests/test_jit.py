@@ -45,3 +45,38 @@ def test_falls_back_to_the_dispatcher_when_no_overload_matches():
     arrays = tuple(np.ones(3) for _ in range(6))
     assert kernel(np.arange(3, dtype=np.int64), arrays, 1.0, out) == (18.0, 3)
     assert kernel._entry is None
+
+
+# ---- fecrk.jit.simd_batch: the SIMD batch loops keep their vector code on every numba -------------------------
+
+@numba.njit(inline="always")
+def _lane_pair(w, row, c):
+    """Binds ``w`` in the caller (numba-inlined), as the batch phases' helpers do: an NRT incref / decref."""
+    return w[numba.uint64(row * 8 + c)], w[numba.uint64((row + 1) * 8 + c)]
+
+
+def _toy_phase(w, nb):
+    for c in range(nb):
+        a, b = _lane_pair(w, 0, c)
+        w[numba.uint64(16 + c)] = np.sqrt(a * a + b * b) / (1.0 + a)
+
+
+def test_simd_batch_loop_is_vectorised_and_gives_the_same_bits():
+    """With NRT the toy loop holds NRT calls per iteration, which numba >= 0.57 prunes only after LLVM's loop
+    vectoriser (scalar code); simd_batch compiles it without them: 4-lane vectors, the same results."""
+    from fecrk.jit import simd_batch
+    kernel = simd_batch(_toy_phase, cache=False)
+    plain = numba.njit(cache=False, error_model="numpy")(_toy_phase)
+    w = np.random.default_rng(1).random(24)
+    w_plain = w.copy()
+    kernel(w, 8)
+    plain(w_plain, 8)
+    assert np.array_equal(w, w_plain)
+    assert "<4 x double>" in kernel.inspect_llvm(kernel.signatures[0])
+
+
+def test_the_batch_phases_are_compiled_without_nrt():
+    from fecrk.elements import hex_fe, hex_rk
+    for kernel in (hex_fe._kinematics, hex_fe.elastic_batch, hex_fe._forces_batch, hex_fe.hourglass_forces_batch,
+                   hex_rk._rows8_kinematics, hex_rk._rows8_forces):
+        assert kernel.targetoptions.get("_nrt") is False, kernel.py_func.__name__
