@@ -49,25 +49,33 @@ def test_falls_back_to_the_dispatcher_when_no_overload_matches():
 
 # ---- fecrk.jit.simd_batch: the SIMD batch loops keep their vector code on every numba -------------------------
 
+@numba.njit
+def _lane(w, i):
+    return w[numba.uint64(i)]
+
+
 @numba.njit(inline="always")
 def _lane_pair(w, row, c):
-    """Binds ``w`` in the caller (numba-inlined), as the batch phases' helpers do: an NRT incref / decref."""
-    return w[numba.uint64(row * 8 + c)], w[numba.uint64((row + 1) * 8 + c)]
+    """Binds ``w`` in the caller (numba-inlined), as the batch phases' helpers do: an NRT incref / decref
+    there, around calls LLVM inlines later."""
+    return _lane(w, row * 8 + c), _lane(w, (row + 1) * 8 + c)
 
 
 def _toy_phase(w, nb):
     for c in range(nb):
         a, b = _lane_pair(w, 0, c)
-        w[numba.uint64(16 + c)] = np.sqrt(a * a + b * b) / (1.0 + a)
+        d, e = _lane_pair(w, 2, c)
+        w[numba.uint64(32 + c)] = np.sqrt(a * a * a + b * b) / (1.0 + d) + e
 
 
 def test_simd_batch_loop_is_vectorised_and_gives_the_same_bits():
     """With NRT the toy loop holds NRT calls per iteration, which numba >= 0.57 prunes only after LLVM's loop
-    vectoriser (scalar code); simd_batch compiles it without them: 4-lane vectors, the same results."""
+    vectoriser (measured: the ``plain`` build below is scalar on numba 0.68.1, vectorised on 0.56.4);
+    simd_batch compiles it without them: 4-lane vectors on both, the same results."""
     from fecrk.jit import simd_batch
     kernel = simd_batch(_toy_phase, cache=False)
     plain = numba.njit(cache=False, error_model="numpy")(_toy_phase)
-    w = np.random.default_rng(1).random(24)
+    w = np.random.default_rng(1).random(40)
     w_plain = w.copy()
     kernel(w, 8)
     plain(w_plain, 8)
