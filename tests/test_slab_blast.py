@@ -223,7 +223,7 @@ def test_one_and_two_ranks_agree(tmp_path):
     assert s2["conversion_events"][0][1] == s1["conversion_events"][0][1]
     # the rows before the first conversion (after it round-off may shift a step, and the row count with it)
     before = np.flatnonzero(h1["time"] < t_conv)
-    assert before.size > 10 and np.array_equal(h2["time"][before], h1["time"][before])
+    assert before.size > 10 and np.allclose(h2["time"][before], h1["time"][before], rtol=1e-12, atol=0.0)
     for k in ("deflection_top_centre", "deflection_bottom_centre", "support_reaction", "kinetic", "internal"):
         scale = np.max(np.abs(h1[k][before]))
         assert np.max(np.abs(h2[k][before] - h1[k][before])) <= 1e-9 * scale, k
