@@ -450,11 +450,13 @@ class HexRK(ForceContributor):
         comm = md.comm
         if comm.size == 1:
             return
-        own = slice(0, md.num_nodes_owned)
-        all_X = np.concatenate(comm.allgather(md.X[own]))
-        all_h = np.concatenate(comm.allgather(self.node_h[own]))
-        a = self.support * all_h
-        tree = cKDTree(all_X)
+        if getattr(self, "_halo_check", None) is None:
+            # the reference nodes of all ranks and their supports never change: gather and index them once
+            own = slice(0, md.num_nodes_owned)
+            all_X = np.concatenate(comm.allgather(md.X[own]))
+            a = self.support * np.concatenate(comm.allgather(self.node_h[own]))
+            self._halo_check = (all_X, a, cKDTree(all_X))
+        all_X, a, tree = self._halo_check
         centres = self.centroids[points]
         radius = float(a.max()) * (1 + 1e-12) if a.size else 0.0
         bad = 0
