@@ -172,6 +172,7 @@ def test_symmetry_planes_do_not_pin_the_patch_to_fe(tmp_path):
     ({"steel_yield_stress": 800e6}, "steel_yield_stress"),
     ({"peak_pressure": -1.0}, "peak_pressure"),
     ({"symmetry": "half"}, "symmetry"),
+    ({"decomposition": "rcb"}, "decomposition"),
     ({"cell_xy": 8}, "cell_xy"),
 ])
 def test_bad_input_names_the_field(values, field):
