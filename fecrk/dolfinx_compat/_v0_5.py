@@ -56,8 +56,9 @@ def mesh_from_gmsh(comm, model=None, rank: int = 0, gdim: int = 3, cell_owner=No
 
 def _owner_and_ghost_ranks(cells, dest, nparts):
     """The partition table 0.5.2's create_mesh wants: per cell its owner, then every other rank that owns a
-    cell sharing a vertex with it. 0.5.2 finds the vertices two ranks share through these ghosts, even with
-    GhostMode.none (it drops the ghost cells afterwards); owners alone leave the ranks' meshes unconnected."""
+    cell sharing a vertex with it. 0.5.2 finds the vertices two ranks share through these ghosts (also with
+    GhostMode.none, which then drops the ghost cells; gmshio's shared_facet mode keeps them, and fecrk
+    integrates owned cells only); owners alone leave the ranks' meshes unconnected."""
     n = cells.shape[0]
     vertex_ranks = np.zeros((int(cells.max()) + 1 if n else 0, nparts), dtype=bool)
     for a in range(cells.shape[1]):
