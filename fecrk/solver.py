@@ -86,8 +86,9 @@ def power(f, v):
 
 
 
-#: Version of the checkpoint layout (arrays named by contributor); older checkpoints are refused
-CHECKPOINT_LAYOUT = 2
+#: Version of the checkpoint layout (arrays named by contributor); older checkpoints are refused.
+#: 3: the K&C history gained ``crack_opening`` (its point state is 9 values wide)
+CHECKPOINT_LAYOUT = 3
 
 
 #: How a run that returns ended: it reached t_end, the step cap stopped it first, or SIGINT/SIGTERM stopped it

@@ -61,24 +61,31 @@ def test_two_ranks_give_the_serial_history(tmp_path):
 
 @pytest.mark.mpi
 def test_two_ranks_agree_on_uuc_with_conversion(tmp_path):
-    """mpirun -n 2 on the coupled uuc scene: conversion happens, the history matches one rank to round-off
-    up to the peak load, and within 1e-3 of each column's largest value after it: on the softening branch
-    (the compressive crack band's, the default since #13) the cube's homogeneous state is unstable and
-    round-off grows (measured 2.8e-4 of the peak load); the conversion counts stay equal."""
-    args = ["run", "uuc", "--set", "progress_interval=0"]
-    r1 = run_cli(*args, "--out", str(tmp_path / "one"))
-    r2 = run_cli(*args, "--out", str(tmp_path / "two"), ranks=2)
-    assert r1.returncode == 0 and r2.returncode == 0, r2.stderr
-    s1 = json.load(open(tmp_path / "one" / "summary.json"))
-    s2 = json.load(open(tmp_path / "two" / "summary.json"))
-    assert s1["method"] == "coupled" and s1["rk_points"] > 0 and s2["rk_points"] == s1["rk_points"]
-    assert s2["points_converted"] == s1["points_converted"]
-    h1 = read_history(tmp_path / "one" / "history.csv")
-    h2 = read_history(tmp_path / "two" / "history.csv")
+    """mpirun -n 2 on the coupled uuc scene: conversion happens, and the history matches one rank to
+    round-off up to the peak load with plain sums. Past the peak the cube's homogeneous softening state is
+    unstable and cracks open and close in the residual stage (crack reclosure), so plain-sum round-off grows
+    to a few 1e-3 of the peak load (measured 2.6e-3); with ``reproducible_sums`` the two runs are the same
+    bits over the whole history, conversions included."""
+    histories = {}
+    for exact in ("false", "true"):
+        args = ["run", "uuc", "--set", "progress_interval=0", "--set", f"reproducible_sums={exact}"]
+        r1 = run_cli(*args, "--out", str(tmp_path / f"one-{exact}"))
+        r2 = run_cli(*args, "--out", str(tmp_path / f"two-{exact}"), ranks=2)
+        assert r1.returncode == 0 and r2.returncode == 0, r2.stderr
+        s1 = json.load(open(tmp_path / f"one-{exact}" / "summary.json"))
+        assert s1["method"] == "coupled" and s1["rk_points"] > 0
+        histories[exact] = (read_history(tmp_path / f"one-{exact}" / "history.csv"),
+                            read_history(tmp_path / f"two-{exact}" / "history.csv"))
+    h1, h2 = histories["false"]
     assert len(h1["time"]) == len(h2["time"])
     upto = np.arange(len(h1["time"])) <= int(np.argmax(h1["axial_load"]))
     assert upto.sum() > 20
     for key in ("axial_load", "internal", "kinetic", "rk_points"):
         scale = np.abs(h1[key]).max()
         np.testing.assert_allclose(h2[key][upto], h1[key][upto], rtol=1e-9, atol=1e-12 * scale)
-        np.testing.assert_allclose(h2[key], h1[key], rtol=0.0, atol=1e-3 * scale)
+    h1, h2 = histories["true"]
+    assert h1["rk_points"][-1] > 0
+    for key in ("axial_load", "deflection", "rk_points", "points_converted"):
+        np.testing.assert_array_equal(h2[key], h1[key])
+    for key in ("internal", "kinetic"):          # energies are allreduced: their last bits follow the ranks
+        np.testing.assert_allclose(h2[key], h1[key], rtol=0.0, atol=1e-12 * np.abs(h1[key]).max())

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fecrk.materials.base import KIND_KCC, MaterialError
-from fecrk.materials.kcc import N_HISTORY, KCCConcrete, kcc_update
+from fecrk.materials.kcc import H_CRACK, H_EPS_V, N_HISTORY, KCCConcrete, kcc_update
 from fecrk.materials.pointdriver import point_command, run_path, summarize
 
 FC = 45.4e6
@@ -528,19 +528,79 @@ def test_dif_is_held_beyond_the_data():
     assert held.dif(1e4, p_t) > 2.0 * m.dif(1e4, p_t)
 
 
-@pytest.mark.xfail(strict=True, reason="found in session 11: the tensile cut-off's opening is plastic volume that "
-                   "is never recovered, so p = EOS(eps_v - eps_v_plastic) builds 89 MPa of compression in a crack "
-                   "still 4 % open (README, Known limitations)")
 def test_a_reclosing_crack_carries_no_compression_while_it_is_open():
     """One point opened hydrostatically to eps_v = 0.05 (past the tensile cut-off: the volume opens at p =
-    -ft), then closed by 0.01: the crack is still 0.04 open, so the pressure should stay near zero (well below
-    f'c / 100) and build only once the volume is back to the reference."""
+    -ft and the point damages fully), then closed: while the crack is open the pressure stays zero, and
+    once the volume is back past the reference the point carries the pressure of a virgin point
+    compressed by the same volume (the crack has shut; no dilatancy on this path)."""
     m = KCCConcrete.from_fc(FC, rate_effects=False)
     s, h = np.zeros(6), m.initial_history()
     step = 1e-4
+    hydro = np.array([step / 3] * 3 + [0.0, 0.0, 0.0])
     for _ in range(500):
-        kcc_update(m.params, s, h, np.array([step / 3] * 3 + [0.0, 0.0, 0.0]), 1e-6, 0.05)
+        kcc_update(m.params, s, h, hydro, 1e-6, 0.05)
     assert -s[:3].mean() <= 0.0                                    # at the cut-off, in tension
-    for _ in range(100):
-        kcc_update(m.params, s, h, np.array([-step / 3] * 3 + [0.0, 0.0, 0.0]), 1e-6, 0.05)
-    assert abs(s[:3].mean()) < 0.01 * FC
+    assert h[H_CRACK] > 0.049                                      # nearly all of it an open crack
+    for _ in range(499):
+        kcc_update(m.params, s, h, -hydro, 1e-6, 0.05)
+        assert abs(s[:3].mean()) < 1e-6 * FC
+    for _ in range(11):
+        kcc_update(m.params, s, h, -hydro, 1e-6, 0.05)
+    assert h[H_CRACK] == 0.0
+    virgin_s, virgin_h = np.zeros(6), m.initial_history()
+    for _ in range(10):
+        kcc_update(m.params, virgin_s, virgin_h, -hydro, 1e-6, 0.05)
+    assert h[H_EPS_V] == pytest.approx(virgin_h[H_EPS_V], abs=1e-15)
+    assert s[:3].mean() == pytest.approx(virgin_s[:3].mean(), rel=1e-9)
+    assert s[:3].mean() < -0.3 * FC / 3
+
+
+def test_a_partly_open_crack_unloads_elastically_in_tension_and_closes_at_zero_pressure():
+    """Opened just past the cut-off (undamaged cut-off p = -ft, crack 2e-4), then closed: the pressure
+    rises from the cut-off with the bulk modulus while the crack keeps its opening, holds at zero while the
+    crack shuts, and the crack is shut when the volume is back to the elastic strain of p = 0."""
+    m = KCCConcrete.from_fc(FC, rate_effects=False)
+    s, h = np.zeros(6), m.initial_history()
+    k = m.bulk_modulus
+    opened = m.ft / k + 2e-4
+    n = 20
+    for _ in range(n):
+        kcc_update(m.params, s, h, np.array([opened / (3 * n)] * 3 + [0.0] * 3), 1e-6, 0.05)
+    p_cut, crack = -s[:3].mean(), h[H_CRACK]        # the cut-off pressure, < 0 (tension)
+    assert p_cut < 0.0 and crack == pytest.approx(opened + p_cut / k, rel=1e-6)
+    back = 0.5 * (-p_cut) / k                                      # half way back to p = 0, elastic
+    kcc_update(m.params, s, h, np.array([-back / 3] * 3 + [0.0] * 3), 1e-6, 0.05)
+    assert h[H_CRACK] == crack
+    assert -s[:3].mean() == pytest.approx(0.5 * p_cut, rel=1e-6)
+    kcc_update(m.params, s, h, np.array([-(back + 0.5 * crack) / 3] * 3 + [0.0] * 3), 1e-6, 0.05)
+    assert h[H_CRACK] == pytest.approx(0.5 * crack, rel=1e-6) and abs(s[:3].mean()) < 1e-9 * FC
+    kcc_update(m.params, s, h, np.array([-(0.5 * crack + 1e-5) / 3] * 3 + [0.0] * 3), 1e-6, 0.05)
+    assert h[H_CRACK] == 0.0 and -s[:3].mean() == pytest.approx(k * 1e-5, rel=1e-6)
+
+
+def test_the_update_is_continuous_along_cyclic_paths_that_open_and_close_cracks():
+    """A 1e-13 relative change of every strain increment changes the stress by round-off only, along random
+    cyclic paths (volume swinging through the tensile cut-off, shear, rate effects on) that open cracks and
+    close them again: no branch of the update (cut-off, crack closure, the dilatant return that fills an
+    open crack) jumps. Why: a closing crack sits at p = 0, where a fully damaged point's cut-off meets the
+    residual surface; a dilatant return that compressed the solid there, while the cut-off branch did not,
+    made a 1e-13 change move the stress by 30 % (found while building the closure)."""
+    m = KCCConcrete.from_fc(41.4e6, rate_effects=True)
+    rng = np.random.default_rng(1)
+    closed = 0
+    for trial in range(50):
+        path = rng.standard_normal((120, 6)) * 1.5e-5
+        path[:, :3] += 4e-5 * np.sin(np.arange(120)[:, None] / 10.0 + trial)
+        runs = []
+        for scale in (1.0, 1.0 + 1e-13):
+            s, h = np.zeros(6), m.initial_history()
+            out, cracks = [], []
+            for d in path:
+                kcc_update(m.params, s, h, d * scale, 1e-6, 0.03)
+                out.append(s.copy())
+                cracks.append(h[H_CRACK])
+            runs.append(np.array(out))
+        cracks = np.array(cracks)
+        closed += bool(np.any(np.diff(cracks) < 0.0))
+        assert np.abs(runs[0] - runs[1]).max() <= 1e-9 * np.abs(runs[0]).max(), trial
+    assert closed >= 10          # the paths do close cracks

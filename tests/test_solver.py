@@ -126,9 +126,13 @@ def test_checkpoint_of_the_old_layout_is_refused_with_one_line(tmp_path):
     info["meta"] = dict(dt_prev=info["meta"]["dt_prev"], energy={"internal": 0.0}, e0=0.0, scene="wave-bar",
                         dt_stable=info["meta"]["dt_stable"])           # what fecrk wrote before
     info_path.write_text(json.dumps(info))
-    with pytest.raises(CheckpointError, match=r"older fecrk \(layout 1; this fecrk reads layout 2\)") as exc:
+    with pytest.raises(CheckpointError, match=r"older fecrk \(layout 1; this fecrk reads layout 3\)") as exc:
         run_scene("wave-bar", values, output_dir=str(tmp_path / "b"), restart=str(tmp_path / "a" / "checkpoint"))
     assert "\n" not in str(exc.value)
+    info["meta"]["layout"] = 2                                         # before the K&C crack opening
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(CheckpointError, match=r"older fecrk \(layout 2; this fecrk reads layout 3\)"):
+        run_scene("wave-bar", values, output_dir=str(tmp_path / "b"), restart=str(tmp_path / "a" / "checkpoint"))
 
 
 @serial

@@ -66,7 +66,13 @@ evaluations of y when they stay in the first segment of the table, as the small 
 explicit step nearly always do; otherwise the first root is bracketed by walking the table's nodes
 and refined by Illinois regula falsi (no failure mode: f(0) > 0 and f(q_trial/3G) <= 0 always).
 Beyond the tensile pressure cut-off (p below -r_f ft, or -r_f eta ft when softening) the pressure is
-set to the cut-off by a plastic volume opening and the deviator is removed.
+set to the cut-off by a plastic volume opening and the deviator is removed. That opening is an open
+crack (``crack_opening``): it is part of the plastic volume fed to the EOS, but when the volume comes
+back and the EOS would compress the solid (p > 0) the crack closes first, at zero pressure, and the
+solid is compressed only once it is shut (our choice, as a hydrocode's failed cell closes its voids
+before it carries compression; without it a crack still 4 % open carried 89 MPa, and debris of the
+penetration scene GPa, with negative internal energy). Between the cut-off and p = 0 an open crack
+unloads elastically (the solid around it); dilatancy is not recovered.
 
 Raw-model property, uuc softening: without the crack band (``regularization = False``), the generic
 damage table (eta = 0 at lambda_z = 5.7e-4), b1 = 1.6 and omega = 0.5 make the unconfined post-peak
@@ -151,16 +157,18 @@ N_EOS = kp.N_EOS
 
 # --- history layout -----------------------------------------------------------------------------------
 HISTORY_NAMES = ("lambda", "delta", "eps_v", "eps_p", "eps_v_min", "eps_v_plastic", "strain_rate",
-                 "dif")
+                 "dif", "crack_opening")
 H_LAMBDA = 0        # damage lambda (-)
 H_DELTA = 1         # normalised damage 2 lambda/(lambda + lambda_m) (-), Eq. 30
 H_EPS_V = 2         # volumetric strain ln(V/V0) (-), tension positive, integrated from tr(deps)
 H_EPS_P = 3         # effective plastic strain, sum of sqrt(2/3 deps_p : deps_p) (-)
 H_EPS_V_MIN = 4     # most compacted EOS strain reached (-), <= 0
-H_EPS_V_PL = 5      # plastic volume strain (-): dilatancy + tensile cut-off opening, tension positive
+H_EPS_V_PL = 5      # plastic volume strain (-): dilatancy + open crack (H_CRACK), tension positive
 H_RATE = 6          # strain rate used for the DIF (1/s)
 H_DIF = 7           # current DIF r_f (-)
-N_HISTORY = 8
+H_CRACK = 8         # open crack volume (-), >= 0: the part of H_EPS_V_PL opened at the tensile cut-off
+                    # and not yet closed again (it closes at zero pressure before the solid compresses)
+N_HISTORY = 9
 
 _SQRT27_2 = 1.5 * math.sqrt(3.0)
 _SQRT3_2 = 0.5 * math.sqrt(3.0)
@@ -556,10 +564,20 @@ def _lambda_of_dmu(lam0, dmu, lam_m, lam_z, c_h, c_s, c_r):
 
 
 @numba.njit(cache=True)
-def _residual(params, dmu, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf):
-    """f(dmu) = q_tr - 3 G dmu - y(p(dmu), lambda(dmu)) with p from the EOS after dilatancy."""
+def _crack_fill(eps_e, crack, eps_zero):
+    """Elastic volume strain once an open crack (volume ``crack`` >= 0) has taken up the compression past
+    ``eps_zero``, the strain of zero pressure: the crack closes before the solid is compressed."""
+    if crack > 0.0 and eps_e < eps_zero:
+        return eps_e + min(crack, eps_zero - eps_e)
+    return eps_e
+
+
+@numba.njit(cache=True)
+def _residual(params, dmu, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero):
+    """f(dmu) = q_tr - 3 G dmu - y(p(dmu), lambda(dmu)) with p from the EOS after dilatancy (which fills an
+    open crack before it compresses the solid)."""
     lam = _lambda_of_dmu(lam0, dmu, params[P_LAMBDA_M], params[P_LAMBDA_Z], rates[0], rates[1], rates[2])
-    p, kmod, em = _eos(params, eps_e - dil * dmu, eps_min)
+    p, kmod, em = _eos(params, _crack_fill(eps_e - dil * dmu, crack, eps_zero), eps_min)
     return q_tr - three_g * dmu - _failure(params, p, lam, cos_t, rf)
 
 
@@ -582,11 +600,12 @@ def _dmu_to_lambda(lam0, lam_k, lam_m, lam_z, c_h, c_s, c_r):
 
 
 @numba.njit(cache=True)
-def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rates, f0, slope0):
+def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rates, f0, slope0, crack, eps_zero):
     """First root dmu of q_tr - 3 G dmu = y(p(dmu), lambda(dmu)) (radial in the deviatoric plane).
 
     The pressure follows the EOS with the dilatant volume ``dil * dmu`` (dil = omega dy/dp at the trial
-    state), so the return is consistent with the flow rule of Eq. 26; lambda grows with dmu at the
+    state; it fills an open crack, ``crack`` with zero pressure at ``eps_zero``, before it compresses the
+    solid), so the return is consistent with the flow rule of Eq. 26; lambda grows with dmu at the
     damage rate of the trial pressure (``rates``: hardening, softening, residual; see _lambda_of_dmu). f is piecewise smooth and
     nearly linear between the eta-table nodes. ``f0`` = f(0) > 0 and ``slope0`` ~ -f'(0) (<= 0: unknown) come from the caller's trial
     state: a Newton step from 0 and secant steps (at most four evaluations) land on the root when they
@@ -622,7 +641,7 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rat
         for _ in range(4):
             if not (a < x < segment_end) or (have_fb and x >= b):
                 break
-            fx = _residual(params, x, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf)
+            fx = _residual(params, x, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero)
             if abs(fx) <= tol:
                 return x, _lambda_of_dmu(lam0, x, lam_m, lam_z, c_h, c_s, c_r)
             if fx > 0.0:
@@ -648,7 +667,7 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rat
                 continue
             if dmu_k >= dmu_max:
                 break
-            fk = _residual(params, dmu_k, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf)
+            fk = _residual(params, dmu_k, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero)
             if fk <= 0.0:
                 b = dmu_k
                 fb = fk
@@ -657,11 +676,11 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rat
             a = dmu_k
             fa = fk
         if not have_fb:
-            fb = _residual(params, b, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf)
+            fb = _residual(params, b, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero)
         # seed: the perfectly plastic estimate a + f(a)/3G tightens a wide bracket in one evaluation
         x1 = a + fa / three_g
         if a < x1 < b:
-            f1 = _residual(params, x1, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf)
+            f1 = _residual(params, x1, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero)
             if f1 > 0.0:
                 a = x1
                 fa = f1
@@ -675,7 +694,7 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rat
             x = b
             break
         x = b - fb * (b - a) / (fb - fa)
-        fx = _residual(params, x, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf)
+        fx = _residual(params, x, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero)
         if abs(fx) <= tol or (b - a) <= 1e-15 * dmu_max:
             break
         if fx > 0.0:
@@ -781,7 +800,25 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
     tr = deps[0] + deps[1] + deps[2]
     eps_v = history[H_EPS_V] + tr
     eps_pl = history[H_EPS_V_PL]
+    crack = history[H_CRACK]
     p_tr, kmod, eps_min = _eos(params, eps_v - eps_pl, history[H_EPS_V_MIN])
+    eps_zero = 0.0      # elastic volume strain of zero pressure (used only while a crack is open)
+    if crack > 0.0:
+        # an open crack closes at zero pressure before the solid is compressed: its volume leaves the
+        # plastic volume until p = 0 on the unloading line of the most compacted state, or it is shut
+        eps_min0 = history[H_EPS_V_MIN]
+        p_min, k_min, _ = _eos(params, eps_min0, eps_min0)
+        eps_zero = eps_min0 + p_min / k_min
+        if p_tr > 0.0:
+            close = eps_zero - (eps_v - eps_pl)
+            if close < crack:
+                crack -= close
+                eps_pl -= close
+                p_tr, kmod, eps_min = 0.0, k_min, eps_min0      # exactly zero: no cut-off by round-off
+            else:
+                eps_pl -= crack
+                crack = 0.0
+                p_tr, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min0)
     nu = params[P_NU]
     g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
     two_g = 2.0 * g
@@ -837,6 +874,7 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
         soft_scale = _soft_scale(params, elem_length)
         d_open = (p_cut - p_tr) / kmod
         eps_pl += d_open
+        crack += d_open
         p = p_cut
         dmu = q_tr / (3.0 * g)
         # the opening drives the volumetric (b3) damage below; it still counts as plastic strain
@@ -881,6 +919,8 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
                     dil = params[P_OMEGA] * dy_dp
                     # the dilatant volume raises p: dp/ddmu = K dil, on the loading curve if at eps_min
                     k_p = _eos_loading_modulus(params, eps_min) if eps_v - eps_pl <= eps_min else kmod
+                    if crack > 0.0 and p_tr >= 0.0:
+                        k_p = 0.0          # the dilatant volume first fills the open crack
                     slope0 += dy_dp * k_p * dil
             # Effective plastic strain increment sqrt(2/3 deps_p : deps_p) of the whole plastic strain
             # (Malvar et al. 1997; the paper's Eq. 27): the radial deviatoric flow gives dmu, the dilatant
@@ -918,12 +958,16 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
                        * (c_h if hardening or not softening else c_s))
             eps_e = eps_v - eps_pl
             dmu, lam = _return_map(params, q_tr, 3.0 * g, lam, eps_e, eps_min, dil, cos_t, rf, rates,
-                                   f0, slope0)
+                                   f0, slope0, crack, eps_zero)
             eff_dmu = norm * dmu
             q_new = max(0.0, q_tr - 3.0 * g * dmu)
             scale = q_new / q_tr
             if dil > 0.0:
                 eps_pl += dil * dmu
+                if crack > 0.0 and eps_v - eps_pl < eps_zero:
+                    fill = min(crack, eps_zero - (eps_v - eps_pl))
+                    crack -= fill
+                    eps_pl -= fill
                 p, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min)
 
     stress[0] = scale * s0 - p
@@ -938,6 +982,7 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
     history[H_EPS_P] += eff_dmu
     history[H_EPS_V_MIN] = eps_min
     history[H_EPS_V_PL] = eps_pl
+    history[H_CRACK] = crack
     history[H_RATE] = rate
     history[H_DIF] = rf
     g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
