@@ -22,8 +22,8 @@ import os
 import numpy as np
 
 from fecrk import io
-from fecrk.penetration_formulas import forrestal_depth
-from fecrk.run import run_scene
+from fecrk.penetration_formulas import cavity_expansion_depth, forrestal_depth
+from fecrk.run import prepare, run_scene
 
 #: the target and projectile (SI); the projectile's flat tip is 0.3 D (a smaller one makes steel cells of
 #: a millimetre and the time step 5x smaller)
@@ -32,6 +32,10 @@ CASE = dict(obliquity_deg=0.0, symmetry="quarter", rebar=False, length=0.4, widt
             tip_diameter=0.3 * 0.0305, projectile_material="elastic", friction=0.0, contact_radius=0.0305 * 2.5,
             cells_xy=40, cells_z=30, circumferential_cells=16, radial_cells=2, body_cells=6, nose_cells=6,
             t_end=1.2e-3, progress_interval=0)
+#: the elastic-perfectly plastic check target: the scene's target_* defaults (E 30 GPa, nu 0.45, Y 136 MPa,
+#: Hill's cavity pressure 535 MPa against Forrestal's S f'c = 528 MPa); no damage, so the coupled trigger is
+#: the plastic strain
+J2_CASE = dict(target_material="j2", trigger_variable="eps_p", trigger_threshold=0.1)
 #: a cheap version: 20 mm cells, 8 around the projectile (the default suite's test)
 QUICK = dict(cells_xy=20, cells_z=15, circumferential_cells=8, radial_cells=1, body_cells=4, nose_cells=4)
 
@@ -51,25 +55,39 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="the coarse mesh")
     parser.add_argument("--out", default="out_forrestal", help="output folder")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field")
+    parser.add_argument("--target", choices=("kcc", "j2"), default="kcc",
+                        help="kcc: the concrete target against Forrestal's formula; j2: an elastic-perfectly "
+                             "plastic target (the scene's target_* fields) against cavity-expansion theory")
     args = parser.parse_args(argv)
     values = dict(CASE, velocity=args.velocity, **(QUICK if args.quick else {}))
+    if args.target == "j2":
+        values.update(J2_CASE)
     values.update(item.split("=", 1) for item in args.set)
     if any(item.startswith("velocity=") for item in args.set):
         parser.error("give the striking speed with --velocity (the formula uses it too)")
     values = {k: (float(v) if k in ("thickness", "projectile_mass", "projectile_diameter", "nose_crh", "density", "fc")
                   else v) for k, v in values.items()}
-    _, result = run_scene("penetration", values, output_dir=args.out)
+    scene = prepare("penetration", values)
+    _, result = run_scene(scene, output_dir=args.out)
     s = result.summary
     h = io.read_history(os.path.join(args.out, "history.csv"))
     depth, when, stopped = simulated_depth(h, values["thickness"])
-    formula = forrestal_depth(values["projectile_mass"], values["projectile_diameter"], values["nose_crh"],
-                              values["density"], values["fc"], args.velocity)
-    simple = forrestal_depth(values["projectile_mass"], values["projectile_diameter"], values["nose_crh"],
-                             values["density"], values["fc"], args.velocity, use_entry_speed=False)
+    if args.target == "j2":
+        c = scene.config                      # the target_* fields as the scene took them (defaults included)
+        formula = simple = cavity_expansion_depth(
+            c["projectile_mass"], c["projectile_diameter"], c["nose_crh"], c["density"], c["target_youngs_modulus"],
+            c["target_poissons_ratio"], c["target_yield_stress"], args.velocity)
+    else:
+        formula = forrestal_depth(values["projectile_mass"], values["projectile_diameter"], values["nose_crh"],
+                                  values["density"], values["fc"], args.velocity)
+        simple = forrestal_depth(values["projectile_mass"], values["projectile_diameter"], values["nose_crh"],
+                                 values["density"], values["fc"], args.velocity, use_entry_speed=False)
     e = s["energies"]
     hourglass_share = e["hourglass"] / e["internal"] if e["internal"] > 0 else float("nan")
     print(f"forrestal: V = {args.velocity:g} m/s  simulated P = {depth:.4f} m at t = {when * 1e3:.3f} ms "
-          f"({'stopped' if stopped else 'still moving'})  formula P = {formula:.4f} m (V1 = V: {simple:.4f} m)  "
+          f"({'stopped' if stopped else 'still moving'})  "
+          + (f"cavity expansion P = {formula:.4f} m  " if args.target == "j2" else
+             f"formula P = {formula:.4f} m (V1 = V: {simple:.4f} m)  ") +
           f"ratio {depth / formula:.3f}  cells {s['cells']}  steps {s['steps']}  wall {s['wall_s']:.0f} s  "
           f"energy error {s['energy_error']:.2e}  hourglass / internal {hourglass_share:.2f}  status {s['status']}")
     return depth, formula

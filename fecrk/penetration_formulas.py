@@ -18,6 +18,16 @@ a value is an extrapolation, and the functions do not refuse it (they are for co
   ``N = (8 psi - 1) / (24 psi^2)`` for an ogive of caliber-radius-head psi, and the tunnel-entry speed
   ``V1^2 = (m V^2 - 4 pi a^3 S f'c) / (m + 4 pi a^3 N rho)`` (the crater region 4a has a resisting
   force linear in depth); ``use_entry_speed = False`` takes V1 = V (the simpler form of issue #12).
+* :func:`cavity_expansion_depth` -- not empirical: a rigid ogive into an elastic-perfectly plastic (von
+  Mises) target by spherical cavity expansion, the theory Forrestal's concrete formula was built on.
+  Normal stress on the nose ``sigma_n = A Y + B rho V_n^2``: ``A = 2/3 (1 + ln(E / (3 (1 - nu) Y)))``,
+  Hill's (1950) quasi-static cavity pressure of a compressible elastic-perfectly plastic solid (for nu =
+  1/2 his exact incompressible ``2/3 (1 + ln(2 E / 3 Y))``), and ``B = 3/2``, the inertia of the
+  incompressible dynamic expansion (Hopkins 1960; used for ogive rods into aluminium by Forrestal et al.
+  1991-1995). A frictionless ogive then feels ``F = pi a^2 (A Y + N B rho V^2)`` with Forrestal's N, and
+  ``m V dV/dP = -F`` from the striking speed, the whole nose loaded from the start, gives
+  ``P = m / (2 pi a^2 rho N B) ln(1 + N B rho V^2 / (A Y))`` (tip depth; the nose-entry phase and
+  compressibility in B are neglected, both small for P several nose lengths deep and nu near 1/2).
 """
 from __future__ import annotations
 
@@ -87,3 +97,21 @@ def forrestal_depth(mass: float, diameter: float, crh: float, density: float, fc
         if v2 <= 0.0:   # stops in the crater region: P = 4a sqrt(m V^2 / (4 pi a^3 S fc)) (force linear in depth)
             return 4.0 * a * math.sqrt(mass * velocity * velocity / (4.0 * math.pi * a ** 3 * s * fc))
     return mass / (2.0 * math.pi * a * a * density * n) * math.log(1.0 + n * density * v2 / (s * fc)) + 4.0 * a
+
+
+def cavity_pressure_factor(youngs_modulus: float, poissons_ratio: float, yield_stress: float) -> float:
+    """Hill's quasi-static spherical cavity pressure over Y, A = 2/3 (1 + ln(E / (3 (1 - nu) Y))) (-)."""
+    return 2.0 / 3.0 * (1.0 + math.log(youngs_modulus / (3.0 * (1.0 - poissons_ratio) * yield_stress)))
+
+
+def cavity_expansion_depth(mass: float, diameter: float, crh: float, density: float, youngs_modulus: float,
+                           poissons_ratio: float, yield_stress: float, velocity: float, inertia: float = 1.5) -> float:
+    """Tip depth P (m) of a rigid, frictionless ogive rod in an elastic-perfectly plastic target (module docstring).
+
+    mass (kg), diameter (m), crh psi (-), target density (kg/m^3), E (Pa), nu (-), Y (Pa), velocity (m/s);
+    ``inertia`` is B (3/2: incompressible spherical expansion).
+    """
+    a = diameter / 2
+    nb = forrestal_nose_factor(crh) * inertia
+    ay = cavity_pressure_factor(youngs_modulus, poissons_ratio, yield_stress) * yield_stress
+    return mass / (2.0 * math.pi * a * a * density * nb) * math.log(1.0 + nb * density * velocity ** 2 / ay)

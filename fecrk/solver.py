@@ -103,15 +103,19 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 HOURGLASS_WARNING_RATIO = 0.1
 
 
+#: The hourglass share's peak is followed once the internal energy passes this fraction of the run's energy
+#: scale (before that the ratio of two small numbers is noise)
+HOURGLASS_PEAK_FLOOR = 0.01
 #: Energies that cannot be negative: the internal energy of a material that starts unstressed, and the
 #: bulk viscosity's and friction's dissipation (q opposes the volume rate, friction the slip)
 NON_NEGATIVE_ENERGIES = ("internal", "bulk_viscosity", "friction")
 
 
-def energy_warnings(energies: dict) -> tuple:
+def energy_warnings(energies: dict, peak: tuple = None) -> tuple:
     """(hourglass energy / internal energy or None, list of warnings) for a run's final energies (J): the
-    hourglass share above :data:`HOURGLASS_WARNING_RATIO`, and any of :data:`NON_NEGATIVE_ENERGIES` below
-    -1e-6 of the largest term (cells that tangled without stopping the run)."""
+    hourglass share above :data:`HOURGLASS_WARNING_RATIO` at the end, or at its ``peak`` = (ratio, time (s))
+    during the run when only that passed it, and any of :data:`NON_NEGATIVE_ENERGIES` below -1e-6 of the
+    largest term (cells that tangled without stopping the run)."""
     warnings = []
     scale = max([abs(v) for k, v in energies.items() if k != "energy_error"] or [0.0])
     for name in NON_NEGATIVE_ENERGIES:
@@ -127,6 +131,11 @@ def energy_warnings(energies: dict) -> tuple:
         warnings.append(f"hourglass energy {hourglass:.4g} J is {ratio:.0%} of the internal energy (above "
                         f"{HOURGLASS_WARNING_RATIO:.0%}): the deformation leans on the hourglass control; refine "
                         "the mesh, or check the result against another hourglass_form or coefficient")
+    elif peak is not None and peak[0] > HOURGLASS_WARNING_RATIO:
+        warnings.append(f"hourglass energy peaked at {peak[0]:.0%} of the internal energy at t = {peak[1]:.4g} s "
+                        f"(above {HOURGLASS_WARNING_RATIO:.0%}; {ratio:.0%} at the end: the stiffness form gave "
+                        "it back): the deformation leaned on the hourglass control then; refine the mesh, or "
+                        "check the result against another hourglass_form or coefficient")
     return ratio, warnings
 
 
@@ -221,6 +230,7 @@ class ExplicitSolver:
         self._send = np.zeros(6)
         self._recv = np.zeros((self.comm.size, 6))
         self._check_scale = 0.0
+        self._hourglass_peak = (0.0, 0.0)      # largest hourglass / internal energy seen, and its time (s)
         self._energy_error = 0.0
         self._signal = 0
         self._dt_first = None
@@ -520,6 +530,7 @@ class ExplicitSolver:
                 if self.t >= next_hist - 1e-15:
                     last = self._write_history(history, ke_n, dt) if history is not None \
                         else ledger.global_values(ke_n, comm)
+                    self._note_hourglass(last)
                     next_hist = self.t + hist_dt
                 self.t += dt
                 self.step += 1
@@ -615,7 +626,9 @@ class ExplicitSolver:
                        options={k: v for k, v in asdict(o).items()})
         if status == "interrupted":
             summary["signal"] = _signal_name(self._stop)
-        summary["hourglass_ratio"], summary["warnings"] = energy_warnings(final)
+        self._note_hourglass(final)
+        summary["hourglass_ratio"], summary["warnings"] = energy_warnings(final, self._hourglass_peak)
+        summary["hourglass_ratio_peak"], summary["hourglass_ratio_peak_time_s"] = self._hourglass_peak
         for c in self.contributors:
             summary.update(c.summary())
         for c in self.contributors:
@@ -680,7 +693,8 @@ class ExplicitSolver:
                     scene=self.scene, config=self.config, options=self._restart_options(),
                     ledger=self.ledger.state(), contributors=contributors,
                     next_times=[float(next_hist), float(next_field), float(next_ckpt)],
-                    dt_first=self._dt_first, check_scale=self._check_scale)
+                    dt_first=self._dt_first, check_scale=self._check_scale,
+                    hourglass_peak=[float(v) for v in self._hourglass_peak])
         io.save_checkpoint(os.path.join(self.options.output_dir, "checkpoint"), self.comm, self.step, self.t,
                            arrays, meta)
 
@@ -734,4 +748,15 @@ class ExplicitSolver:
         if meta.get("dt_first") is not None:
             self._dt_first = float(meta["dt_first"])
         self._check_scale = float(meta.get("check_scale", 0.0))
+        self._hourglass_peak = tuple(float(v) for v in meta.get("hourglass_peak", (0.0, 0.0)))
         return self.t, self._dt_stable
+
+    def _note_hourglass(self, energies: dict) -> None:
+        """Follow the peak of hourglass / internal energy over the run (global energies at a history time):
+        the stiffness form gives stored hourglass energy back, so the end value can hide a run that leaned on
+        it (LS-DYNA users read the glstat curves, not the last row)."""
+        internal, hourglass = energies.get("internal", 0.0), energies.get("hourglass", 0.0)
+        if internal > 0.0 and internal >= HOURGLASS_PEAK_FLOOR * self._check_scale:
+            ratio = hourglass / internal
+            if ratio > self._hourglass_peak[0]:
+                self._hourglass_peak = (ratio, float(self.t))

@@ -160,6 +160,9 @@ def test_two_ranks_agree_with_one(coarse, tmp_path):
     (dict(particle_thickness=3.0), "particle_thickness"),
     (dict(grading_ratio=2.5), "grading_ratio"),
     (dict(fine_radius=-0.1), "fine_radius"),
+    (dict(target_material="steel"), "target_material"),
+    (dict(target_poissons_ratio=0.5), "target_poissons_ratio"),
+    (dict(target_yield_stress=0.0), "target_yield_stress"),
 ])
 def test_bad_input_named(values, field):
     with pytest.raises(SceneError, match=field):
@@ -265,3 +268,15 @@ def test_half_projectile_mesh_mass_is_exactly_half(nose, extra):
     assert set(groups) == {"projectile", "surface", "sym_y"}
     assert ymin >= -1e-12
     assert volume * 7850.0 == pytest.approx(8.0, rel=1e-12)
+
+
+def test_j2_target_is_the_named_elastic_perfectly_plastic_material():
+    """target_material = j2: the slab part is the Steel law (von Mises) with the target_* fields, no hardening,
+    no rate law, the scene's density (the cavity-expansion check of demos/forrestal.py --target j2)."""
+    from fecrk.materials import Steel
+    from fecrk.materials.kcc import KCCConcrete
+    from fecrk.run import prepare
+    assert isinstance(prepare("penetration", {}).concrete(), KCCConcrete)
+    mat = prepare("penetration", dict(target_material="j2", target_yield_stress=1.0e8, density=2500.0)).concrete()
+    assert isinstance(mat, Steel) and mat.rate_law == "none" and mat.tangent_modulus == 0.0
+    assert (mat.yield_stress, mat.youngs_modulus, mat.poissons_ratio, mat.density) == (1.0e8, 30.0e9, 0.45, 2500.0)

@@ -10,10 +10,11 @@ import sys
 import pytest
 
 from conftest import ROOT, mpi_env
+from fecrk.run import run_scene
 
-from fecrk.penetration_formulas import (NDRC_NOSE, ballistic_limit, degen_perforation_thickness,
-                                        forrestal_depth, forrestal_nose_factor, forrestal_s, ndrc_depth,
-                                        recht_ipson)
+from fecrk.penetration_formulas import (NDRC_NOSE, ballistic_limit, cavity_expansion_depth, cavity_pressure_factor,
+                                        degen_perforation_thickness, forrestal_depth, forrestal_nose_factor,
+                                        forrestal_s, ndrc_depth, recht_ipson)
 
 LB, INCH, FT, PSI = 0.45359237, 0.0254, 0.3048, 6894.757
 
@@ -59,6 +60,51 @@ def test_forrestal_closed_form():
     v0 = math.sqrt(4 * math.pi * a ** 3 * s * fc / m)
     assert forrestal_depth(m, d, psi, rho, fc, v0 * (1 + 1e-9)) == pytest.approx(4 * a, rel=1e-6)
     assert forrestal_depth(m, d, psi, rho, fc, v0 * (1 - 1e-9)) == pytest.approx(4 * a, rel=1e-6)
+
+
+def test_cavity_expansion_depth_integrates_the_cavity_force():
+    """Hill's A reduces to his incompressible 2/3 (1 + ln(2E/3Y)) at nu = 1/2, and the closed-form depth is the
+    distance a rigid rod of mass m travels under F = pi a^2 (A Y + N B rho V^2) (integrated here by RK4 in
+    time until it stops)."""
+    E, Y = 30.0e9, 136.0e6
+    assert cavity_pressure_factor(E, 0.5, Y) == pytest.approx(2 / 3 * (1 + math.log(2 * E / (3 * Y))), rel=1e-14)
+    m, d, psi, rho, nu, v0 = 0.478, 0.0305, 3.0, 2300.0, 0.45, 400.0
+    a, nb = d / 2, forrestal_nose_factor(psi) * 1.5
+    ay = cavity_pressure_factor(E, nu, Y) * Y
+
+    def accel(v):
+        return -math.pi * a * a * (ay + nb * rho * v * v) / m
+
+    x, v, dt = 0.0, v0, 1e-8
+    while v > 0.0:
+        k1v, k1x = accel(v), v
+        k2v, k2x = accel(v + 0.5 * dt * k1v), v + 0.5 * dt * k1v
+        k3v, k3x = accel(v + 0.5 * dt * k2v), v + 0.5 * dt * k2v
+        k4v, k4x = accel(v + dt * k3v), v + dt * k3v
+        step_v = dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        if v + step_v <= 0.0:                    # the last fraction of a step: v is linear in t near v = 0
+            x += v * (v / -step_v) * dt / 2
+            break
+        x += dt / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+        v += step_v
+    assert cavity_expansion_depth(m, d, psi, rho, E, nu, Y, v0) == pytest.approx(x, rel=1e-6)
+    assert x == pytest.approx(0.0929, rel=1e-3)
+
+
+def test_j2_target_shows_the_hourglass_control_carrying_the_nose(tmp_path):
+    """The cavity-expansion check on the coarse mesh (docs/penetration.md, "Session 12"): an elastic-perfectly
+    plastic target with Y = 34 MPa, which theory lets the ogive enter 0.27 m deep, stops it within 20 mm and
+    throws it back. The stiffness-form hourglass energy reaches more than the internal energy on the way in
+    and is given back (its end share is small): the summary's peak share and its warning say so."""
+    demo = load_demo()
+    values = dict(demo.CASE, **demo.QUICK, **demo.J2_CASE, velocity=400.0, target_yield_stress=34.0e6, t_end=0.3e-3)
+    _, result = run_scene("penetration", values, output_dir=str(tmp_path))
+    s = result.summary
+    theory = cavity_expansion_depth(0.478, 0.0305, 3.0, 2300.0, 30.0e9, 0.45, 34.0e6, 400.0)
+    assert theory == pytest.approx(0.271, rel=1e-2)
+    assert s["status"] == "completed" and s["residual_velocity_m_s"] > 50.0        # thrown back, upward
+    assert s["hourglass_ratio_peak"] > 1.0 > 0.2 > s["hourglass_ratio"]
+    assert any("peaked at" in w for w in s["warnings"]), s["warnings"]
 
 
 def run_forrestal(tmp_path, *args):

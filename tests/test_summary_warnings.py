@@ -25,6 +25,12 @@ def test_ratio_and_warning_from_the_energies():
     assert warnings[0].startswith("internal energy is negative") and warnings[1].startswith("bulk_viscosity")
     assert energy_warnings({"internal": 100.0, "hourglass": 1.0, "bulk_viscosity": -1e-12}) == (0.01, [])
     assert HOURGLASS_WARNING_RATIO == 0.1
+    # a peak during the run warns when the end value no longer does (the stiffness form gives it back)
+    ratio, warnings = energy_warnings({"internal": 100.0, "hourglass": 5.0}, peak=(1.6, 1.3e-4))
+    assert ratio == 0.05 and len(warnings) == 1 and "peaked at 160% of the internal energy at t = 0.00013 s" in warnings[0]
+    assert energy_warnings({"internal": 100.0, "hourglass": 5.0}, peak=(0.08, 1e-4)) == (0.05, [])
+    ratio, warnings = energy_warnings({"internal": 100.0, "hourglass": 60.0}, peak=(0.9, 1e-4))
+    assert len(warnings) == 1 and "60% of the internal energy" in warnings[0]      # the end value is said once
 
 
 def test_uniform_stretch_run_has_no_hourglass_and_no_warning():

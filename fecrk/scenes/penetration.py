@@ -159,6 +159,15 @@ class Penetration(Scene):
         "fc": Field(41.4e6, float, 5.0e6, 200.0e6, unit="Pa", help="unconfined compressive strength f'c (K&C)"),
         "density": Field(2300.0, float, 0.0, np.inf, unit="kg/m^3", help="concrete density", **POSITIVE),
         "rate_effects": Field(True, bool, help="K&C dynamic increase factors and the bars' rate law"),
+        "target_material": Field("kcc", str, choices=("kcc", "j2"),
+                                 help="slab material: kcc (K&C concrete of f'c) or j2 (elastic-perfectly plastic "
+                                      "von Mises of the target_* fields and the density, no rate law: the "
+                                      "numerics against spherical cavity-expansion theory)"),
+        "target_youngs_modulus": Field(30.0e9, float, 0.0, np.inf, unit="Pa", help="j2 target: E", **POSITIVE),
+        "target_poissons_ratio": Field(0.45, float, 0.0, 0.5, open_high=True, help="j2 target: nu"),
+        "target_yield_stress": Field(136.0e6, float, 0.0, np.inf, unit="Pa",
+                                     help="j2 target: yield stress Y (136 MPa: Hill's cavity pressure A Y of about "
+                                          "Forrestal's S f'c at 58.4 MPa with the defaults)", **POSITIVE),
         # rebar
         "rebar": Field(True, bool, help="model the bars (false: plain concrete)"),
         "bar_diameter": Field(0.01905, float, 0.0, 1.0, open_low=True, unit="m", help="bar diameter (#6: 19.05 mm)"),
@@ -311,8 +320,14 @@ class Penetration(Scene):
 
     # ---- materials -------------------------------------------------------------------------------
     def concrete(self):
+        """The slab's material: K&C of f'c, or the elastic-perfectly plastic check target (``target_material``)."""
+        from fecrk.materials import Steel
         from fecrk.materials.kcc import KCCConcrete
         c = self.config
+        if c["target_material"] == "j2":
+            return Steel(density=c["density"], youngs_modulus=c["target_youngs_modulus"],
+                         poissons_ratio=c["target_poissons_ratio"], yield_stress=c["target_yield_stress"],
+                         tangent_modulus=0.0, rate_law="none")
         return KCCConcrete.from_fc(c["fc"], density=c["density"], rate_effects=c["rate_effects"])
 
     def bar_steel(self):
