@@ -60,7 +60,9 @@ def run_case(label, mesh, values, out, t_end=T_END):
                eroded_points=s.get("eroded_points", 0), spent_points=s.get("spent_points", 0),
                rk_points=s.get("rk_points", 0), energy_error=s["energy_error"],
                contact_energy_J=s["contact_energy_J"], depth_m=s["penetration_depth_m"],
-               hourglass_ratio=s["hourglass_ratio"], fe_layer_spent=s.get("fe_layer_spent", 0))
+               hourglass_ratio=s["hourglass_ratio"], hourglass_ratio_peak=s["hourglass_ratio_peak"],
+               fe_layer_spent=s.get("fe_layer_spent", 0), internal_J=s["energies"]["internal"],
+               bulk_viscosity_J=s["energies"]["bulk_viscosity"], warnings=len(s["warnings"]))
     return row
 
 

@@ -147,8 +147,9 @@ def test_forrestal_case_coarse_conserves(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md): the projectile stops 18 mm deep and "
-                   "rebounds at 237 m/s, against Forrestal's 127 mm: no slab cell converts under the nose; "
-                   "a strain trigger reaches the depth only through hourglass modes (half the internal energy)")
+                   "rebounds at 237 m/s, against Forrestal's 127 mm; an elastic-perfectly plastic target stops it "
+                   "at 19 mm against cavity-expansion theory's 93 mm: the one-point cells' hourglass control "
+                   "carries the nose (peak 1.3 x the internal energy), whatever the material")
 def test_forrestal_depth_within_20_percent(tmp_path):
     """demos/forrestal.py at 400 m/s on its own mesh (10 mm cells, ~13,000 cells; several minutes): the depth
     within 20 % of Forrestal et al. (1994). Covered cheaply by test_forrestal_case_coarse_conserves."""
