@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fecrk.materials.base import KIND_KCC, MaterialError
-from fecrk.materials.kcc import H_CRACK, H_EPS_V, N_HISTORY, KCCConcrete, kcc_update
+from fecrk.materials.kcc import H_CRACK, H_CRACK_MAX, H_EPS_V, H_LAMBDA, N_HISTORY, KCCConcrete, kcc_update
 from fecrk.materials.pointdriver import point_command, run_path, summarize
 
 FC = 45.4e6
@@ -555,10 +555,12 @@ def test_a_reclosing_crack_carries_no_compression_while_it_is_open():
     assert s[:3].mean() < -0.3 * FC / 3
 
 
-def test_a_partly_open_crack_unloads_elastically_in_tension_and_closes_at_zero_pressure():
-    """Opened just past the cut-off (undamaged cut-off p = -ft, crack 2e-4), then closed: the pressure
-    rises from the cut-off with the bulk modulus while the crack keeps its opening, holds at zero while the
-    crack shuts, and the crack is shut when the volume is back to the elastic strain of p = 0."""
+def test_a_partly_open_crack_unloads_elastically_closes_at_zero_pressure_and_reopens_undamaged():
+    """Opened just past the cut-off (crack 2e-4), then closed: the pressure rises from the cut-off with the
+    bulk modulus while the crack keeps its opening, holds at zero while the crack shuts, and the crack is shut
+    when the volume is back to the elastic strain of p = 0. Pulled again, it re-opens at zero pressure up to
+    its widest opening with no new damage, the solid then loads elastically, and only new opening past the
+    cut-off damages."""
     m = KCCConcrete.from_fc(FC, rate_effects=False)
     s, h = np.zeros(6), m.initial_history()
     k = m.bulk_modulus
@@ -576,6 +578,19 @@ def test_a_partly_open_crack_unloads_elastically_in_tension_and_closes_at_zero_p
     assert h[H_CRACK] == pytest.approx(0.5 * crack, rel=1e-6) and abs(s[:3].mean()) < 1e-9 * FC
     kcc_update(m.params, s, h, np.array([-(0.5 * crack + 1e-5) / 3] * 3 + [0.0] * 3), 1e-6, 0.05)
     assert h[H_CRACK] == 0.0 and -s[:3].mean() == pytest.approx(k * 1e-5, rel=1e-6)
+    # pulled again: the solid unloads to p = 0, then the crack re-opens at zero pressure without new damage
+    lam, crack_max = h[H_LAMBDA], h[H_CRACK_MAX]
+    assert crack_max == pytest.approx(crack, rel=1e-12)
+    kcc_update(m.params, s, h, np.array([(1e-5 + 0.75 * crack) / 3] * 3 + [0.0] * 3), 1e-6, 0.05)
+    assert h[H_CRACK] == pytest.approx(0.75 * crack, rel=1e-6) and abs(s[:3].mean()) < 1e-9 * FC
+    assert h[H_LAMBDA] == lam and h[H_CRACK_MAX] == crack_max
+    # past the widest opening the solid loads elastically (half way to the cut-off here), still undamaged
+    kcc_update(m.params, s, h, np.array([(0.25 * crack + 0.5 * (-p_cut) / k) / 3] * 3 + [0.0] * 3), 1e-6, 0.05)
+    assert h[H_CRACK] == pytest.approx(crack, rel=1e-6) and -s[:3].mean() == pytest.approx(0.5 * p_cut, rel=1e-5)
+    assert h[H_LAMBDA] == lam
+    # and past the cut-off it opens new crack, which damages
+    kcc_update(m.params, s, h, np.array([((-p_cut) / k + 1e-5) / 3] * 3 + [0.0] * 3), 1e-6, 0.05)
+    assert h[H_CRACK_MAX] > crack_max and h[H_CRACK] == h[H_CRACK_MAX] and h[H_LAMBDA] > lam
 
 
 def test_the_update_is_continuous_along_cyclic_paths_that_open_and_close_cracks():

@@ -71,8 +71,13 @@ crack (``crack_opening``): it is part of the plastic volume fed to the EOS, but 
 back and the EOS would compress the solid (p > 0) the crack closes first, at zero pressure, and the
 solid is compressed only once it is shut (our choice, as a hydrocode's failed cell closes its voids
 before it carries compression; without it a crack still 4 % open carried 89 MPa, and debris of the
-penetration scene GPa, with negative internal energy). Between the cut-off and p = 0 an open crack
-unloads elastically (the solid around it); dilatancy is not recovered.
+penetration scene GPa, with negative internal energy). Pulled again, a closed crack re-opens at zero
+pressure, without new damage, up to its widest opening (``crack_opening_max``); only beyond it does the
+solid load to the cut-off and open new crack, which damages (why: a crack's fracture energy is spent once;
+re-opened at the cut-off, every flexural cycle damaged the same crack again; on the default slab-blast
+that was 1.8 % more RK points).
+Between the cut-off and p = 0 a crack at its widest unloads elastically (the solid around it); dilatancy
+is not recovered.
 
 Raw-model property, uuc softening: without the crack band (``regularization = False``), the generic
 damage table (eta = 0 at lambda_z = 5.7e-4), b1 = 1.6 and omega = 0.5 make the unconfined post-peak
@@ -157,7 +162,7 @@ N_EOS = kp.N_EOS
 
 # --- history layout -----------------------------------------------------------------------------------
 HISTORY_NAMES = ("lambda", "delta", "eps_v", "eps_p", "eps_v_min", "eps_v_plastic", "strain_rate",
-                 "dif", "crack_opening")
+                 "dif", "crack_opening", "crack_opening_max")
 H_LAMBDA = 0        # damage lambda (-)
 H_DELTA = 1         # normalised damage 2 lambda/(lambda + lambda_m) (-), Eq. 30
 H_EPS_V = 2         # volumetric strain ln(V/V0) (-), tension positive, integrated from tr(deps)
@@ -168,7 +173,8 @@ H_RATE = 6          # strain rate used for the DIF (1/s)
 H_DIF = 7           # current DIF r_f (-)
 H_CRACK = 8         # open crack volume (-), >= 0: the part of H_EPS_V_PL opened at the tensile cut-off
                     # and not yet closed again (it closes at zero pressure before the solid compresses)
-N_HISTORY = 9
+H_CRACK_MAX = 9     # widest crack opening so far (-): up to it a closed crack re-opens at zero pressure, undamaged
+N_HISTORY = 10
 
 _SQRT27_2 = 1.5 * math.sqrt(3.0)
 _SQRT3_2 = 0.5 * math.sqrt(3.0)
@@ -801,15 +807,17 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
     eps_v = history[H_EPS_V] + tr
     eps_pl = history[H_EPS_V_PL]
     crack = history[H_CRACK]
+    crack_max = history[H_CRACK_MAX]
     p_tr, kmod, eps_min = _eos(params, eps_v - eps_pl, history[H_EPS_V_MIN])
-    eps_zero = 0.0      # elastic volume strain of zero pressure (used only while a crack is open)
-    if crack > 0.0:
-        # an open crack closes at zero pressure before the solid is compressed: its volume leaves the
-        # plastic volume until p = 0 on the unloading line of the most compacted state, or it is shut
+    eps_zero = 0.0      # elastic volume strain of zero pressure (used only once a crack has opened)
+    if crack_max > 0.0:
+        # the crack is a gap between zero and its widest opening: it closes at zero pressure before the solid
+        # is compressed, and re-opens at zero pressure (no new damage) before the solid is pulled; p = 0 on
+        # the unloading line of the most compacted state
         eps_min0 = history[H_EPS_V_MIN]
         p_min, k_min, _ = _eos(params, eps_min0, eps_min0)
         eps_zero = eps_min0 + p_min / k_min
-        if p_tr > 0.0:
+        if p_tr > 0.0 and crack > 0.0:
             close = eps_zero - (eps_v - eps_pl)
             if close < crack:
                 crack -= close
@@ -818,6 +826,16 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
             else:
                 eps_pl -= crack
                 crack = 0.0
+                p_tr, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min0)
+        elif p_tr < 0.0 and crack < crack_max:
+            reopen = (eps_v - eps_pl) - eps_zero
+            if reopen < crack_max - crack:
+                crack += reopen
+                eps_pl += reopen
+                p_tr, kmod, eps_min = 0.0, k_min, eps_min0
+            else:
+                eps_pl += crack_max - crack
+                crack = crack_max
                 p_tr, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min0)
     nu = params[P_NU]
     g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
@@ -875,6 +893,7 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
         d_open = (p_cut - p_tr) / kmod
         eps_pl += d_open
         crack += d_open
+        crack_max = max(crack_max, crack)
         p = p_cut
         dmu = q_tr / (3.0 * g)
         # the opening drives the volumetric (b3) damage below; it still counts as plastic strain
@@ -983,6 +1002,7 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
     history[H_EPS_V_MIN] = eps_min
     history[H_EPS_V_PL] = eps_pl
     history[H_CRACK] = crack
+    history[H_CRACK_MAX] = crack_max
     history[H_RATE] = rate
     history[H_DIF] = rf
     g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
