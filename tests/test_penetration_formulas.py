@@ -10,11 +10,12 @@ import sys
 import pytest
 
 from conftest import ROOT, mpi_env
-from fecrk.run import run_scene
 
+from fecrk.io import read_history
 from fecrk.penetration_formulas import (NDRC_NOSE, ballistic_limit, cavity_expansion_depth, cavity_pressure_factor,
                                         degen_perforation_thickness, forrestal_depth, forrestal_nose_factor,
                                         forrestal_s, ndrc_depth, recht_ipson)
+from fecrk.run import run_scene
 
 LB, INCH, FT, PSI = 0.45359237, 0.0254, 0.3048, 6894.757
 
@@ -91,20 +92,38 @@ def test_cavity_expansion_depth_integrates_the_cavity_force():
     assert x == pytest.approx(0.0929, rel=1e-3)
 
 
-def test_j2_target_shows_the_hourglass_control_carrying_the_nose(tmp_path):
-    """The cavity-expansion check on the coarse mesh (docs/penetration.md, "Session 12"): an elastic-perfectly
-    plastic target with Y = 34 MPa, which theory lets the ogive enter 0.27 m deep, stops it within 20 mm and
-    throws it back. The stiffness-form hourglass energy reaches more than the internal energy on the way in
-    and is given back (its end share is small): the summary's peak share and its warning say so."""
+@pytest.fixture(scope="module")
+def j2_soft_quick(tmp_path_factory):
+    """The cavity-expansion check on the coarse mesh with Y = 34 MPa (theory: 0.271 m), to 0.3 ms."""
     demo = load_demo()
     values = dict(demo.CASE, **demo.QUICK, **demo.J2_CASE, velocity=400.0, target_yield_stress=34.0e6, t_end=0.3e-3)
-    _, result = run_scene("penetration", values, output_dir=str(tmp_path))
-    s = result.summary
+    out = tmp_path_factory.mktemp("j2")
+    _, result = run_scene("penetration", values, output_dir=str(out))
+    history = read_history(os.path.join(out, "history.csv"))
+    return result.summary, history, demo
+
+
+def test_j2_target_reports_and_warns_on_the_peak_hourglass_share(j2_soft_quick):
+    """The stiffness-form hourglass energy of the cells under the nose passes the internal energy on the way
+    in and is given back (its end share is small): the summary's peak share, its time and a warning say so,
+    where the end value alone would pass the 10 % rule (docs/penetration.md, "Session 12")."""
+    s, _, _ = j2_soft_quick
+    assert s["status"] == "completed"
+    assert s["hourglass_ratio_peak"] > 1.0 > 0.2 > s["hourglass_ratio"]
+    assert 0.0 < s["hourglass_ratio_peak_time_s"] < 0.3e-3
+    assert any("peaked at" in w for w in s["warnings"]), s["warnings"]
+
+
+@pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 12): 12.8 mm against 271 mm, the rod "
+                   "thrown back at +142 m/s; the one-point cells' hourglass stiffness (elastic, whatever the "
+                   "plastic state) carries the nose in both the FB stiffness and the assumed-strain forms")
+def test_j2_target_depth_within_20_percent_of_cavity_expansion(j2_soft_quick):
+    """An elastic-perfectly plastic target, where theory has no fitted constant: the depth within 20 %."""
+    s, history, demo = j2_soft_quick
     theory = cavity_expansion_depth(0.478, 0.0305, 3.0, 2300.0, 30.0e9, 0.45, 34.0e6, 400.0)
     assert theory == pytest.approx(0.271, rel=1e-2)
-    assert s["status"] == "completed" and s["residual_velocity_m_s"] > 50.0        # thrown back, upward
-    assert s["hourglass_ratio_peak"] > 1.0 > 0.2 > s["hourglass_ratio"]
-    assert any("peaked at" in w for w in s["warnings"]), s["warnings"]
+    depth, _, _ = demo.simulated_depth(history, demo.CASE["thickness"])
+    assert depth == pytest.approx(theory, rel=0.2)
 
 
 def run_forrestal(tmp_path, *args):
