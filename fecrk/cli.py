@@ -230,7 +230,7 @@ def cmd_run(args) -> int:
             return EXIT_SIGINT
     s = result.summary
     if rank0:
-        keys = [k for k in ("l2_velocity_error", "hourglass_to_internal", "peak_load", "peak_ratio",
+        keys = [k for k in ("l2_velocity_error", "hourglass_ratio", "hourglass_ratio_peak", "peak_load", "peak_ratio",
                             "peak_stress_difference", "rk_points") if isinstance(s.get(k), (int, float))]
         extra = "".join(f", {k} {s[k]:.4g}" for k in keys)
         done = {"completed": "done", "max_steps": "stopped at max_steps",

@@ -68,7 +68,7 @@ def test_coupled_quarter_to_5ms(coupled):
     assert s["impulse_reference_area_Ns"] == pytest.approx(PAPER_IMPULSE_NS, rel=1e-2)
     # the FB stiffness form (the scene's default): 0.37 of the concrete's internal energy on this 4-layer mesh
     # (0.23 on the default mesh); the viscous form puts 1.36 here
-    assert s["hourglass_to_internal"] < 0.5
+    assert s["hourglass_ratio"] < 0.5
     assert s["peak_deflection_top_m"] > 0 and s["peak_deflection_bottom_m"] > 0
     assert s["dt_set_by_final"] in ("truss", "hex-fe", "hex-rk")
     for name in ("slab_response.csv", "slab_response.png", "history.csv", "rebar.pvd", "damage_section.png"):
@@ -78,7 +78,7 @@ def test_coupled_quarter_to_5ms(coupled):
           f"{s['momentum_balance_error']:.2e}, mass error {s['mass_error']:.1e}, deflection top/bottom peak "
           f"{s['peak_deflection_top_m'] * 1e3:.1f} / {s['peak_deflection_bottom_m'] * 1e3:.1f} mm, "
           f"rebar eps_p {s['max_rebar_plastic_strain']:.3g}, {s['points_converted']} triggered, "
-          f"{s['rk_points']} RK points ({s['plane_cells_converted']} on the planes), hourglass / internal {s['hourglass_to_internal']:.2f}, dt by "
+          f"{s['rk_points']} RK points ({s['plane_cells_converted']} on the planes), hourglass / internal {s['hourglass_ratio']:.2f}, dt by "
           f"{s['dt_set_by_steps']}")
 
 
@@ -92,7 +92,7 @@ def test_viscous_hourglass_breaches_the_slab_and_points_are_spent(tmp_path):
     assert s["energies"]["spent"] >= 0.0
     print(f"\nviscous hourglass, 16 x 4 quarter: {s['spent_points']} points spent (first at "
           f"{s['spent_events'][0][0] * 1e3:.3f} ms), bottom deflection {s['peak_deflection_bottom_m'] * 1e3:.0f} mm, "
-          f"hourglass / internal {s['hourglass_to_internal']:.2f}")
+          f"hourglass / internal {s['hourglass_ratio']:.2f}")
 
 
 def test_fixed_direction_impulse_is_the_pulse(tmp_path):

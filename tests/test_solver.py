@@ -44,7 +44,7 @@ def test_hourglass_cube_control_bounds_the_modes(tmp_path):
     solver, result = run_scene("hourglass-cube", {"progress_interval": 0}, output_dir=with_dir)
     s = result.summary
     assert s["status"] == "completed"
-    assert 0 < s["hourglass_to_internal"] < 0.10
+    assert 0 < s["hourglass_ratio"] < 0.10
     h = read_history(os.path.join(with_dir, "history.csv"))
     late = h["time"] > 0.05 * h["time"][-1]
     assert np.max(h["energy_error"][late]) < 0.005       # energy balance within 0.5% with control on
@@ -159,7 +159,7 @@ def test_hourglass_control_of_rk_cells(tmp_path):
     solver, result = run_scene("hourglass-cube", {"progress_interval": 0, "method": "rk"}, output_dir=with_dir)
     s = result.summary
     assert s["status"] == "completed" and s["rk_points"] > 0.5 * s["cells"]
-    assert 0 < s["hourglass_to_internal"] < 0.10
+    assert 0 < s["hourglass_ratio"] < 0.10
     with pytest.raises(SolverFailure, match="corner Jacobian|cell volume|det F"):
         run_scene("hourglass-cube", {"progress_interval": 0, "method": "rk", "hourglass": 0.0},
                   output_dir=without_dir)

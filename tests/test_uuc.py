@@ -169,7 +169,7 @@ def test_fixed_ends_peak_and_softening(fixed_run):
     assert s["top_bottom_load_difference_at_peak"] < 1e-3
     assert s["kinetic_to_internal_max"] < 0.02
     assert s["bulk_viscosity_to_internal"] < 1e-3
-    assert s["hourglass_to_internal"] < 0.1
+    assert s["hourglass_ratio"] < 0.1
 
 
 def test_fixed_ends_confine_the_cube(fixed_run, frictionless_run):
@@ -269,7 +269,7 @@ def test_coupled_softening_past_the_peak(coupled_run):
     i = int(np.argmax(h["axial_load"]))
     past = h["deflection"] >= 3.0 * h["deflection"][i]
     assert np.max(h["axial_load"][past]) < 0.5 * s["peak_load"]
-    assert s["kinetic_to_internal_max"] < 0.02 and s["hourglass_to_internal"] < 0.1
+    assert s["kinetic_to_internal_max"] < 0.02 and s["hourglass_ratio"] < 0.1
 
 
 def test_conversion_only_after_the_peak_and_only_where_triggered(coupled_run):

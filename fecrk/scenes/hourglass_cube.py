@@ -81,6 +81,4 @@ class HourglassCube(Scene):
         return float(np.sqrt(total / (4 * cells)))
 
     def postprocess(self, solver, result):
-        e = result.summary["energies"]
-        ratio = e["hourglass"] / e["internal"] if e["internal"] > 0 else float("nan")
-        return {"hourglass_rms_final": self.hourglass_rms(solver), "hourglass_to_internal": ratio}
+        return {"hourglass_rms_final": self.hourglass_rms(solver)}     # the energy share: hourglass_ratio

@@ -420,7 +420,6 @@ class SlabBlast(Scene):
             "mass_expected_kg": m * expected,
             "mass_error": abs(mass - expected) / expected,
             "energies_whole_slab_J": {k: m * v for k, v in e.items() if k != "energy_error"},
-            "hourglass_to_internal": e["hourglass"] / e["internal"] if e.get("internal", 0) > 0 else None,
             # steps per family that set this rank's smallest stable step (the global one on one rank)
             "dt_set_by_steps": dict(mon.dt_owner_steps),
             "dt_set_by_final": solver._dt_owner.name if solver._dt_owner is not None else None,

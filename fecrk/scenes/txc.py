@@ -429,7 +429,6 @@ class TXC(Scene):
         out = self.curve_results(h)
         e = result.summary["energies"]
         out["bulk_viscosity_to_internal"] = e["bulk_viscosity"] / e["internal"] if e["internal"] > 0 else 0.0
-        out["hourglass_to_internal"] = e["hourglass"] / e["internal"] if e["internal"] > 0 else 0.0
         n_cells = solver.mesh.global_counts()[0]
         fe_layer = result.summary.get("fe_layer_points", 0)
         out["model"] = dict(symmetry="quarter", load_factor=4.0, end_area=self.area,

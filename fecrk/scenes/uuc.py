@@ -364,7 +364,6 @@ class UUC(Scene):
         out["trigger"] = self._trigger_summary(out, h)
         e = result.summary["energies"]
         out["bulk_viscosity_to_internal"] = e["bulk_viscosity"] / e["internal"] if e["internal"] > 0 else 0.0
-        out["hourglass_to_internal"] = e["hourglass"] / e["internal"] if e["internal"] > 0 else 0.0
         # K&C dissipation of the whole cube per unit cross-section: the stress work of the points less
         # what they would give back on unloading (hourglass and bulk-viscosity energy left out)
         stored = solver.comm.allreduce(self._recoverable_energy(solver))
