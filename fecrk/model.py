@@ -39,6 +39,9 @@ class Model:
     contributors: list = field(default_factory=list)   # extra force contributors (fecrk.contributors)
     bars: list = field(default_factory=list)           # truss bar sets (fecrk.elements.truss.BarSet)
     contacts: list = field(default_factory=list)       # contact pairs (fecrk.contact.ContactSpec)
+    # local cells integrated selectively (fecrk.elements.hex_sri), e.g. under a penetrator's nose; the
+    # option integration = selective makes it every cell
+    selective_cells: object = None
 
     def add_part(self, name: str, material: Material, cells=None) -> Part:
         """Assign ``material`` to ``cells`` (all owned cells by default)."""

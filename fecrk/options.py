@@ -23,6 +23,7 @@ INT64_MIN, INT64_MAX = -2 ** 63, 2 ** 63 - 1
 METHODS = ("fe", "rk", "coupled")
 RK_INTEGRATIONS = ("gauss", "vci")
 HOURGLASS_FORMS = ("viscous", "stiffness")
+INTEGRATIONS = ("reduced", "selective")
 
 
 class OptionError(ValueError):
@@ -165,6 +166,10 @@ DECLARATIONS = (
     O("hourglass_form", "viscous", str, choices=HOURGLASS_FORMS,
       help="FB hourglass control: viscous (the paper's, LS-DYNA IHQ 1-3) or stiffness (IHQ 4-5, forces turned "
            "with the cell)"),
+    O("integration", "reduced", str, choices=INTEGRATIONS,
+      help="FE cells: one point with hourglass control (LS-DYNA ELFORM 1), or selectively reduced, eight "
+           "deviatoric points and the mean dilatation, no hourglass control (ELFORM 2; about 10x the cost) "
+           "for every cell (a scene may choose a region instead)"),
     O("bulk_quadratic", 1.5, float, 0.0, 10.0, help="quadratic bulk viscosity (LS-DYNA 1.5)"),
     O("bulk_linear", 0.06, float, 0.0, 1.0, help="linear bulk viscosity (LS-DYNA 0.06)"),
     O("check_corners", True, bool, help="stop when any corner Jacobian of a cell turns non-positive"),

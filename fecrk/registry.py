@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from fecrk.contact import contacts
 from fecrk.elements.hex_fe import HexFE
+from fecrk.elements import hex_sri
 from fecrk.erosion import Erosion
 from fecrk.elements.truss import trusses
 from fecrk.loads import body_force, pressures
@@ -16,9 +17,10 @@ from fecrk.meshfree.coupling import HexRK
 
 
 def hexahedra(model, options) -> list:
-    """The model's parts as hexahedra: the FE family, and the RK/coupled family unless method = fe; with
-    ``erosion`` (fe only) the erosion of FE points after each step."""
+    """The model's parts as hexahedra: the FE family (with its selectively integrated cells), and the
+    RK/coupled family unless method = fe; with ``erosion`` (fe only) the erosion of FE points after each step."""
     fe = HexFE(model, options)
+    hex_sri.attach(fe, model, options)
     families = [fe] if options.method == "fe" else [fe, HexRK(model, options, fe.state)]
     if options.erosion != "none":
         families.append(Erosion(model, options, fe.state))

@@ -872,6 +872,17 @@ class HexFE(ForceContributor):
         self._scratch = np.empty(SCRATCH_SIZE)
         self._kernel = StepKernel(fe_forces)
         self._csr_points = None           # the points the threaded gather was built for
+        # selectively integrated cells: set by fecrk.elements.hex_sri.attach (use_selective)
+        self.selective = None
+        self._split_of = None             # the FE points the one-point / selective split was made for
+
+    def use_selective(self, gauss_state, kernel, scratch_size: int):
+        """Integrate the cells of ``gauss_state`` (:class:`fecrk.elements.hex_sri.SelectiveState`) with
+        ``kernel`` (:func:`fecrk.elements.hex_sri.selective_forces`) instead of the one-point batch. They stay
+        FE points: they convert and erode as one point (the cell means)."""
+        self.selective = gauss_state
+        self._sri_kernel = StepKernel(kernel)
+        self._sri_scratch = np.empty(scratch_size)
 
     def setup(self, nodes, ledger):
         super().setup(nodes, ledger)
@@ -891,20 +902,43 @@ class HexFE(ForceContributor):
         s = self.state
         nodes = self.nodes
         points = s.fe_points
-        if points.shape[0] == 0:
-            # no FE point (method rk, or all converted): no forces, and no kernel to compile for them
-            return NO_LIMIT
-        if self.threads > 1:
-            out = self._forces_threaded(points, dt)
-        else:
-            out = self._kernel(points, (self.mesh.cells, nodes.x, nodes.v), s.kernel_tuple(), s.materials(),
-                            (float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear, self.check_corners),
-                            nodes.f_int, self._scratch)
+        selective = None
+        if self.selective is not None:
+            points, selective = self._split(points)
+        result = NO_LIMIT
         step = self.ledger.step
-        step[self._k_int] += out[0]
-        step[self._k_hg] += out[1]
-        step[self._k_bv] += out[2]
-        return out[3], out[4], out[6], out[5]
+        if points.shape[0]:
+            # (no FE point: method rk, or all converted: no forces, and no kernel to compile for them)
+            if self.threads > 1:
+                out = self._forces_threaded(points, dt)
+            else:
+                out = self._kernel(points, (self.mesh.cells, nodes.x, nodes.v), s.kernel_tuple(), s.materials(),
+                                   (float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear,
+                                    self.check_corners), nodes.f_int, self._scratch)
+            step[self._k_int] += out[0]
+            step[self._k_hg] += out[1]
+            step[self._k_bv] += out[2]
+            result = (out[3], out[4], out[6], out[5])
+            if out[6] != 0:
+                return result
+        if selective is not None and selective.shape[0]:
+            out = self._sri_kernel(selective, (self.mesh.cells, nodes.x, nodes.v), s.kernel_tuple(),
+                                   self.selective.kernel_tuple(), s.materials(),
+                                   (float(dt), self.bulk_quadratic, self.bulk_linear), nodes.f_int,
+                                   self._sri_scratch)
+            step[self._k_int] += out[0]
+            step[self._k_bv] += out[2]
+            if out[6] != 0 or out[3] < result[0]:
+                result = (out[3], out[4], out[6], out[5])
+        return result
+
+    def _split(self, points):
+        """The FE points as (one-point, selective) index arrays, rebuilt when the FE points change."""
+        if self._split_of is not points:
+            mask = self.selective.mask[points]
+            self._split_pair = (points[~mask], points[mask])
+            self._split_of = points
+        return self._split_pair
 
     def _forces_threaded(self, points, dt):
         if self._csr_points is not points:
@@ -938,12 +972,20 @@ class HexFE(ForceContributor):
         return self.state.cell_fields()
 
     def checkpoint(self):
-        return dict(self.state.arrays()), {}
+        arrays = dict(self.state.arrays())
+        if self.selective is not None:
+            arrays.update(self.selective.arrays())
+        return arrays, {}
 
     def restore(self, arrays, meta):
         self.state.restore(arrays)
+        if self.selective is not None:
+            self.selective.restore(arrays)
 
     def summary(self):
         comm, s = self.mesh.comm, self.state
-        return {"rk_points": comm.allreduce(int(np.count_nonzero(s.coupling > 0.0))),
-                "points_converted": comm.allreduce(int(np.count_nonzero(s.triggered > 0.0)))}
+        out = {"rk_points": comm.allreduce(int(np.count_nonzero(s.coupling > 0.0))),
+               "points_converted": comm.allreduce(int(np.count_nonzero(s.triggered > 0.0)))}
+        if self.selective is not None:
+            out["selective_cells"] = comm.allreduce(int(self.selective.cells.size))
+        return out
