@@ -157,3 +157,54 @@ def test_no_volumetric_locking():
     change = stiffness(xe, "sri", lam=1e4 * mu, mu=mu) - stiffness(xe, "sri", lam=10 * mu, mu=mu)
     sv = np.linalg.svd(change, compute_uv=False)
     assert np.sum(sv > 1e-6 * sv[0]) == 1, sv / sv[0]
+
+
+# ---- in the solver ----------------------------------------------------------------------------------------
+
+def _summary(scene, **fields):
+    from fecrk.run import run_scene
+    _, result = run_scene(scene, dict(progress_interval=0, **fields))
+    return result.summary
+
+
+def test_punched_cube_needs_no_hourglass_control():
+    """The paper's Fig. 3 punch (hourglass-cube, 6 cells per side): without control the one-point cells'
+    hourglass displacement grows tenfold; selective cells, with no control at all, keep it below the
+    controlled one-point cells' (measured 2.9e-4 m against 1.06e-3 controlled and 9.7e-3 uncontrolled),
+    store no hourglass energy and conserve energy as well."""
+    controlled = _summary("hourglass-cube", cells=6)
+    free = _summary("hourglass-cube", cells=6, hourglass=0.0, check_corners=False)
+    selective = _summary("hourglass-cube", cells=6, integration="selective", hourglass=0.0)
+    assert free["hourglass_rms_final"] > 5.0 * controlled["hourglass_rms_final"]
+    assert selective["hourglass_rms_final"] < 0.5 * controlled["hourglass_rms_final"]
+    assert selective["hourglass_ratio"] == 0.0
+    assert selective["energy_error"] < 1e-5
+    assert selective["selective_cells"] == 6 ** 3
+
+
+def test_uniaxial_wave_is_the_one_point_wave():
+    """A plane wave in the bar strains every cell uniformly in its cross-section (a velocity linear in each
+    cell): the eight Gauss points see the one-point strain, so the selective bar runs the one-point bar's
+    history to round-off (and the d'Alembert error with it)."""
+    one = _summary("wave-bar", cells=40)
+    sri = _summary("wave-bar", cells=40, integration="selective")
+    assert sri["steps"] == one["steps"]
+    assert np.isclose(sri["l2_velocity_error"], one["l2_velocity_error"], rtol=1e-8)
+    assert np.isclose(sri["energy_error"], one["energy_error"], rtol=1e-6, atol=1e-12)
+
+
+@pytest.mark.mpi
+def test_two_ranks_give_the_serial_selective_history(tmp_path):
+    """mpirun -n 2 fecrk run hourglass-cube with selective cells: the serial history to round-off."""
+    from conftest import run_cli
+    from fecrk.io import read_history
+    args = ["run", "hourglass-cube", "--set", "cells=6", "--set", "integration=selective", "--set", "hourglass=0",
+            "--set", "t_end=4e-4", "--set", "progress_interval=0"]
+    r1 = run_cli(*args, "--out", str(tmp_path / "one"))
+    r2 = run_cli(*args, "--out", str(tmp_path / "two"), ranks=2)
+    assert r1.returncode == 0 and r2.returncode == 0, r2.stderr
+    h1 = read_history(tmp_path / "one" / "history.csv")
+    h2 = read_history(tmp_path / "two" / "history.csv")
+    assert len(h1["time"]) == len(h2["time"])
+    for key in ("time", "kinetic", "internal", "external_work", "hourglass_rms"):
+        np.testing.assert_allclose(h2[key], h1[key], rtol=1e-9, atol=1e-12 * np.max(np.abs(h1[key])))

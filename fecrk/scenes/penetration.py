@@ -149,6 +149,10 @@ class Penetration(Scene):
                                   "when grading (None: 1.5 projectile_diameter)"),
         "max_cell_ratio": Field(4.0, float, 1.0, 100.0, help="largest graded slab cell as a multiple of "
                                 "length / cells_xy"),
+        "selective_radius": Field(None, float, 0.0, 100.0, open_low=True, unit="m",
+                                  help="slab cells whose centre lies within this distance of the flight line are "
+                                       "selectively integrated (8 points, no hourglass control; None: none; "
+                                       "integration = selective: every cell)"),
         "decomposition": Field("sectors", str, choices=("sectors", "graph"),
                                help="MPI ranks: angular sectors about the impact axis, each with its share of "
                                     "the crater (sectors), or DOLFINx's graph partitioner"),
@@ -447,6 +451,9 @@ class Penetration(Scene):
         model = Model(mesh)
         model.add_part("concrete", self.concrete(), slab_cells)
         model.add_part("projectile", self.projectile_material(), proj_cells)
+        if c["selective_radius"] is not None:
+            centres = mesh.X[mesh.cells[slab_cells]].mean(axis=1)
+            model.selective_cells = slab_cells[self.distance_to_flight_line(centres) <= c["selective_radius"]]
         if c["rebar"]:
             model.add_bars(self.bar_steel(), diameter=c["bar_diameter"], points=segs, overlap="subtract")
 
