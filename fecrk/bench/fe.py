@@ -168,6 +168,26 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
             hex_fe.fe_forces(s.state.fe_points, geometry, st, mats, ctrl, s.force, scratch)
         out[label + "_ns_per_element"] = _best(call, repeat) / n_cells * 1e9
         st[0][:] = stress0
+    # The selectively reduced cell (integration = selective) on the same state, alternating with the one-point
+    # batch so that both see the same machine
+    from fecrk.elements import hex_sri
+    gauss = hex_sri.SelectiveState(s.state, np.arange(n_cells))
+    sri_scratch = np.empty(hex_sri.SCRATCH_SIZE)
+    sri_controls = (dt, o.bulk_quadratic, o.bulk_linear)
+    stress0, history0, memory0 = st[0].copy(), st[1].copy(), st[5].copy()
+
+    def sri_call():
+        s.force[:] = 0.0
+        hex_sri.selective_forces(s.state.fe_points, geometry, st, gauss.kernel_tuple(), mats, sri_controls, s.force,
+                                 sri_scratch)
+
+    def one_call():
+        s.force[:] = 0.0
+        hex_fe.fe_forces(s.state.fe_points, geometry, st, mats, controls, s.force, scratch)
+    pairs = [(_best(one_call, 1), _best(sri_call, 1)) for _ in range(max(repeat, 3))]
+    st[0][:], st[1][:], st[5][:] = stress0, history0, memory0
+    out["selective_internal_forces_ns_per_element"] = min(p[1] for p in pairs) / n_cells * 1e9
+    out["selective_to_one_point_ratio"] = float(np.median([b / a for a, b in pairs]))
     x0, v0 = s.x.copy(), s.v.copy()
 
     def nodes():
