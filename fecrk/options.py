@@ -213,6 +213,9 @@ DECLARATIONS = (
     O("blend_inner", 1.0, float, 0.0, 100.0, help="coupled: d1 of the ramp of R, a multiple of the largest support"),
     O("blend_outer", 2.0, float, 0.0, 100.0,
       help="coupled: d2 of the ramp of R (>= blend_inner), a multiple of the largest support"),
+    O("blend_size", "largest", str, choices=("largest", "local"),
+      help="coupled: the support that d1 and d2 multiply: the largest of the mesh, or each triggered point's "
+           "own (s times the largest nodal spacing of its cell; for graded meshes)"),
     O("erosion", "none", str,
       help="fe: element erosion criterion: none, principal_strain (largest principal log strain), "
            "effective_strain (von Mises equivalent of the log strain) or a material history variable (e.g. "

@@ -230,3 +230,28 @@ def test_conversion_keeps_unchanged_rows_bit_for_bit():
     assert np.array_equal(incremental[4][rows], full[4])
     rk.finish()                                           # what a run does at its end: the cache goes
     assert rk._rk_cache is None and rk._node_tree is None and rk._centroid_tree is None
+
+
+def test_local_blending_ramps_follow_each_triggered_points_own_support():
+    """blend_size = local: R at a cell is the largest ramp of the triggered points, each ramp scaled by its own
+    support length (d1 = blend_inner s h_t, d2 = blend_outer s h_t), against a brute-force evaluation."""
+    from types import SimpleNamespace
+    from scipy.spatial import cKDTree
+    from fecrk.meshfree.coupling import HexRK
+    rng = np.random.default_rng(11)
+    centroids = rng.uniform(0.0, 1.0, (400, 3))
+    fe_only = np.zeros(400, dtype=bool)
+    fe_only[:20] = True                                     # FE-layer cells never blend
+    R0 = np.where(rng.uniform(size=400) < 0.1, 0.3, 0.0)    # R never decreases
+    fake = SimpleNamespace(blend_factors=(1.0, 2.0), _centroid_tree=cKDTree(centroids), fe_only=fe_only,
+                           centroids=centroids, R=R0.copy())
+    centres = np.array([[0.3, 0.3, 0.3], [0.7, 0.6, 0.5]])
+    lengths = np.array([0.05, 0.15])                        # a fine and a coarse triggered cell
+    HexRK._blend_local(fake, centres, lengths)
+    d = np.linalg.norm(centroids[:, None, :] - centres[None, :, :], axis=2)
+    ramps = np.clip((2.0 * lengths - d) / (lengths), 0.0, 1.0).max(axis=1)
+    expected = np.where(fe_only, R0, np.maximum(R0, ramps))
+    assert np.array_equal(fake.R > 0, expected > 0)
+    np.testing.assert_allclose(fake.R, expected, rtol=1e-12, atol=1e-15)
+    near_fine = np.linalg.norm(centroids - centres[0], axis=1) < 0.1
+    assert np.all(fake.R[near_fine & ~fe_only] > 0.0) and np.any(fake.R[near_fine & ~fe_only] < 1.0)

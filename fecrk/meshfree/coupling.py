@@ -11,7 +11,10 @@
   is tested at the FE points; for every point with distance ``d``
   (reference configuration) to the nearest triggered point, ``R = 1`` for ``d <= d1``,
   ``(d2 - d) / (d2 - d1)`` between, ``0`` beyond, and R never decreases. ``d1`` and ``d2`` are
-  multiples (``blend_inner``, ``blend_outer``) of the largest support size ``s h`` of the mesh.
+  multiples (``blend_inner``, ``blend_outer``) of the largest support size ``s h`` of the mesh, or with
+  ``blend_size = local`` of each triggered point's own ``s h`` (h the largest nodal spacing of its cell, any direction),
+  ``R`` then being the largest of the ramps of the triggered points: on a graded mesh the blending zone of a
+  fine cell is then a few fine cells wide instead of a few of the coarsest.
 
 Geometric trigger (``geometric_trigger``, coupled only; 0 = off): an FE point whose smallest corner
 Jacobian ratio ``det J(x) / det J(X)`` over the 8 corners of its trilinear map falls below the limit at
@@ -301,6 +304,8 @@ class HexRK(ForceContributor):
         length = md.comm.allreduce(length, op=MPI.MAX)
         self.d1 = o.blend_inner * length
         self.d2 = max(o.blend_outer * length, self.d1 * (1 + 1e-12))
+        self.blend_local = o.blend_size == "local"
+        self.blend_factors = (float(o.blend_inner), float(o.blend_outer))
         if self.method == "rk":
             self.R[~self.fe_only] = 1.0
             self._rebuild()
@@ -644,19 +649,27 @@ class HexRK(ForceContributor):
             store.triggered[geometric] = TRIGGERED_GEOMETRIC
             fired = np.union1d(fired, geometric)
         centres = np.concatenate(comm.allgather(self.centroids[fired])) if comm.size > 1 else self.centroids[fired]
+        if self.blend_local:
+            # node_h is per node and direction: the cell's largest spacing in any direction
+            own = (self.support * self.node_h[self.mesh.cells[fired]].reshape(fired.size, -1).max(axis=1)
+                   if fired.size else np.zeros(0))
+            lengths = np.concatenate(comm.allgather(own)) if comm.size > 1 else own
         self._triggered = centres if not hasattr(self, "_triggered") else np.vstack([self._triggered, centres])
         seen = self.R.copy() if self.listeners else None
         # R = f(distance to the nearest triggered point), f decreasing, and R never decreases: R already
         # holds f of the older points, so only cells within d2 of the new ones can change
         if getattr(self, "_centroid_tree", None) is None:
             self._centroid_tree = cKDTree(self.centroids)
-        near = self._centroid_tree.query_ball_point(centres, self.d2, return_sorted=False)
-        cells = np.unique(np.concatenate([np.asarray(c, dtype=np.int64) for c in near]))
-        cells = cells[~self.fe_only[cells]]
-        if cells.size:
-            d, _ = cKDTree(centres).query(self.centroids[cells])
-            R_new = np.clip((self.d2 - d) / (self.d2 - self.d1), 0.0, 1.0)
-            self.R[cells] = np.maximum(self.R[cells], R_new)
+        if self.blend_local:
+            self._blend_local(centres, lengths)
+        else:
+            near = self._centroid_tree.query_ball_point(centres, self.d2, return_sorted=False)
+            cells = np.unique(np.concatenate([np.asarray(c, dtype=np.int64) for c in near]))
+            cells = cells[~self.fe_only[cells]]
+            if cells.size:
+                d, _ = cKDTree(centres).query(self.centroids[cells])
+                R_new = np.clip((self.d2 - d) / (self.d2 - self.d1), 0.0, 1.0)
+                self.R[cells] = np.maximum(self.R[cells], R_new)
         self._rebuild()
         self.conversion_events.append((self.nodes.t, self.global_count()))
         if self.listeners:
@@ -664,6 +677,23 @@ class HexRK(ForceContributor):
             for listener in self.listeners:
                 listener(self, new_cells, seen)
         return True
+
+    def _blend_local(self, centres, lengths):
+        """R from the new triggered points with ramps of their own support ``lengths`` (blend_size = local)."""
+        inner, outer = self.blend_factors
+        d1 = inner * lengths
+        d2 = np.maximum(outer * lengths, d1 * (1 + 1e-12))
+        near = self._centroid_tree.query_ball_point(centres, d2, return_sorted=False)
+        counts = np.array([len(c) for c in near], dtype=np.int64)
+        if counts.sum() == 0:
+            return
+        cells = np.concatenate([np.asarray(c, dtype=np.int64) for c in near])
+        k = np.repeat(np.arange(centres.shape[0]), counts)
+        keep = ~self.fe_only[cells]
+        cells, k = cells[keep], k[keep]
+        d = np.linalg.norm(self.centroids[cells] - centres[k], axis=1)
+        R_new = np.clip((d2[k] - d) / (d2[k] - d1[k]), 0.0, 1.0)
+        np.maximum.at(self.R, cells, R_new)
 
     def _spend_degenerate(self):
         """Drop the points the kernel spent this step (this rank only; the kernel tests the limits).
@@ -840,7 +870,7 @@ class HexRK(ForceContributor):
                 "symmetry_cells_free": comm.allreduce(int(self.symmetry_cells_free)),
                 "rk_support": self.support, "rk_integration": self.integration,
                 "vci_residual": getattr(self, "vci_residual", None),
-                "blend_d1_m": self.d1, "blend_d2_m": self.d2, "conversion_events": self.conversion_events}
+                "blend_d1_m": self.d1, "blend_d2_m": self.d2, "blend_size": "local" if self.blend_local else "largest", "conversion_events": self.conversion_events}
 
 
 def select_rows(rows, keep):
