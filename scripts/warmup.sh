@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Fill numba's kernel cache before the tests, in two processes at once (one per core), so that later
 # processes, MPI ranks included, load the kernels instead of compiling them:
-#   1. the FE loop (wave-bar), then trusses and loads (a coarse slab, fe, 0.2 ms) and the contact kernels;
+#   1. the FE loop (wave-bar), then trusses and loads (a coarse slab, fe, 0.2 ms), the contact kernels and the
+#      selectively integrated cell (wave-bar, integration = selective);
 #   2. the RK kernels alone (scripts/warmup_rk.py: a free block, so method = rk leaves no FE point), then,
 #      once process 1 has cached the FE loop, K&C and the coupling (a tiny coupled uuc run past the peak,
 #      with the trigger at delta = 1, so points convert at the peak).
@@ -16,7 +17,9 @@ rm -f "$OUT/fe-loop.cached"
   touch "$OUT/fe-loop.cached" &&
   "$PY" -m fecrk.cli run slab-blast --out "$OUT/slab" --overwrite --set cells_xy=16 --set cells_z=4 \
       --set method=fe --set t_end=2e-4 --set progress_interval=0 &&
-  "$PY" -c "import sys; sys.path.insert(0, 'demos'); import contact_bar_wall as d; d.run(0.5, '$OUT/contact')"
+  "$PY" -c "import sys; sys.path.insert(0, 'demos'); import contact_bar_wall as d; d.run(0.5, '$OUT/contact')" &&
+  "$PY" -m fecrk.cli run wave-bar --out "$OUT/selective" --overwrite --set cells=10 --set integration=selective \
+      --set progress_interval=0
 ) > "$OUT.fe.log" 2>&1 &
 fe=$!
 ( "$PY" "$HERE/warmup_rk.py" &&
