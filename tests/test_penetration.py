@@ -163,6 +163,9 @@ def test_two_ranks_agree_with_one(coarse, tmp_path):
     (dict(target_material="steel"), "target_material"),
     (dict(target_poissons_ratio=0.5), "target_poissons_ratio"),
     (dict(target_yield_stress=0.0), "target_yield_stress"),
+    (dict(selective_radius=0.0), "selective_radius"),
+    (dict(integration="full"), "integration"),
+    (dict(blend_size="smallest"), "blend_size"),
 ])
 def test_bad_input_named(values, field):
     with pytest.raises(SceneError, match=field):
@@ -280,3 +283,17 @@ def test_j2_target_is_the_named_elastic_perfectly_plastic_material():
     mat = prepare("penetration", dict(target_material="j2", target_yield_stress=1.0e8, density=2500.0)).concrete()
     assert isinstance(mat, Steel) and mat.rate_law == "none" and mat.tangent_modulus == 0.0
     assert (mat.yield_stress, mat.youngs_modulus, mat.poissons_ratio, mat.density) == (1.0e8, 30.0e9, 0.45, 2500.0)
+
+
+def test_selective_radius_picks_the_slab_cells_near_the_flight_line():
+    """selective_radius: exactly the slab cells whose centre lies within it of the flight line are selectively
+    integrated; the projectile's cells never are."""
+    import numpy as np
+    from fecrk.run import prepare
+    scene = prepare("penetration", dict(COARSE, selective_radius=0.06))
+    model, _, _ = scene.build(MPI.COMM_WORLD)
+    md = model.mesh
+    slab = [p for p in model.parts if p.name == "concrete"][0].cells
+    centres = md.X[md.cells[slab]].mean(axis=1)
+    expected = slab[np.hypot(centres[:, 0], centres[:, 1]) <= 0.06]
+    assert expected.size > 0 and np.array_equal(np.sort(model.selective_cells), np.sort(expected))
