@@ -116,7 +116,8 @@ def test_j2_target_reports_and_warns_on_the_peak_hourglass_share(j2_soft_quick):
 
 @pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 12): 12.8 mm against 271 mm, the rod "
                    "thrown back at +142 m/s; the one-point cells' hourglass stiffness (elastic, whatever the "
-                   "plastic state) carries the nose in both the FB stiffness and the assumed-strain forms")
+                   "plastic state) carries the nose in both the FB stiffness and the assumed-strain forms; with "
+                   "selective FE cells (Session 13) the RK points the crushed cells convert into still do")
 def test_j2_target_depth_within_20_percent_of_cavity_expansion(j2_soft_quick):
     """An elastic-perfectly plastic target, where theory has no fitted constant: the depth within 20 %."""
     s, history, demo = j2_soft_quick
