@@ -208,3 +208,16 @@ def test_two_ranks_give_the_serial_selective_history(tmp_path):
     assert len(h1["time"]) == len(h2["time"])
     for key in ("time", "kinetic", "internal", "external_work", "hourglass_rms"):
         np.testing.assert_allclose(h2[key], h1[key], rtol=1e-9, atol=1e-12 * np.max(np.abs(h1[key])))
+
+
+def test_restart_continues_the_gauss_points_exactly(tmp_path):
+    """The eight points' stresses are checkpointed: a run stopped and resumed ends with the uninterrupted
+    run's nodes, bit for bit (the cell means alone would not do: they lose the points' differences)."""
+    from fecrk.run import run_scene
+    vals = dict(cells=6, integration="selective", hourglass=0.0, t_end=3e-4, progress_interval=0, field_interval=0)
+    full_solver, full = run_scene("hourglass-cube", vals, output_dir=str(tmp_path / "full"))
+    run_scene("hourglass-cube", dict(vals, t_end=1.5e-4), output_dir=str(tmp_path / "a"))
+    solver, second = run_scene("hourglass-cube", vals, output_dir=str(tmp_path / "b"),
+                               restart=str(tmp_path / "a" / "checkpoint"))
+    assert second.summary["steps"] == full.summary["steps"]
+    assert np.array_equal(solver.x, full_solver.x) and np.array_equal(solver.v, full_solver.v)
