@@ -34,6 +34,7 @@ METHODS = [
     ("fe, erosion: effective strain 1.0", dict(method="fe", erosion="effective_strain", erosion_limit=1.0)),
     ("coupled, s = 1.01", dict(method="coupled", rk_support=1.01)),
     ("coupled, s = 1.6", dict(method="coupled", rk_support=1.6)),
+    ("coupled, s = 1.01, selective cells within 0.2 m", dict(method="coupled", rk_support=1.01, selective_radius=0.2)),
     ("fe, no erosion", dict(method="fe")),
 ]
 NUMERIC = ("wall_s", "residual_velocity_m_s", "stressless_mass_kg", "t_end_s")
