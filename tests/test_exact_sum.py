@@ -114,6 +114,23 @@ def test_threaded_fe_gather_with_reproducible_sums_gives_the_serial_bits():
     assert np.max(np.abs(out[1][1])) > 0.1          # the pulse is in the bar (m/s)
 
 
+@pytest.mark.slow
+def test_threaded_fe_keeps_the_contact_forces():
+    """threads = 2 with contact: the threaded FE gather adds to the forces the contact (asked first) has put
+    in; it used to overwrite them (the run then stopped: energy error 0.30 at 0.12 ms). With reproducible sums the
+    threaded run is the serial run bit for bit (slow: compiles the threaded kernel)."""
+    from fecrk.run import run_scene
+    out = {}
+    for threads in (1, 2):
+        solver, result = run_scene("penetration", dict(method="fe", cells_xy=32, cells_z=4, circumferential_cells=8,
+                                                       radial_cells=1, body_cells=4, nose_cells=2, t_end=2.0e-4,
+                                                       obliquity_deg=0.0, threads=threads, reproducible_sums=True,
+                                                       progress_interval=0, field_interval=0))
+        out[threads] = (solver.x.copy(), solver.v.copy(), result.summary)
+    assert abs(out[1][2]["residual_velocity_m_s"]) < 950.0          # the slab has slowed the projectile (m/s)
+    assert np.array_equal(out[1][0], out[2][0]) and np.array_equal(out[1][1], out[2][1])
+
+
 def test_reproducible_sums_refuses_what_is_not_a_bool_naming_the_field():
     from fecrk.options import OptionError, SolverOptions
     from fecrk.scenes import SCENES

@@ -775,7 +775,7 @@ def fe_forces_parallel(points, geometry, state, materials, controls, force, bloc
     ``blocks`` is (num_cells, 8, 3) scratch; ``node_offsets``/``node_entries`` is the node ->
     (cell * 8 + local node) CSR of the points in ``points``; ``scratch`` is (num_chunks,
     :data:`SCRATCH_SIZE`) and ``chunk_out`` (num_chunks, 7), both reused between calls so that a step
-    allocates nothing. ``force`` is overwritten.
+    allocates nothing. The forces are added to ``force`` (the solver zeroes it before the first contributor).
     """
     n_pts = points.shape[0]
     flat = blocks.reshape(-1, 3)
@@ -792,9 +792,7 @@ def fe_forces_parallel(points, geometry, state, materials, controls, force, bloc
         chunk_out[chunk, 6] = out[6]
     exact = force.shape[1] != 3
     for n in numba.prange(force.shape[0]):
-        if exact:                 # into zeroed bins (fecrk.exact_sum)
-            for k in range(force.shape[1]):
-                force[n, k] = 0.0
+        if exact:                 # into the bins (fecrk.exact_sum), on top of what earlier contributors added
             for e in range(node_offsets[n], node_offsets[n + 1]):
                 j = node_entries[e]
                 for d in range(3):
@@ -808,9 +806,10 @@ def fe_forces_parallel(points, geometry, state, materials, controls, force, bloc
             fx += flat[j, 0]
             fy += flat[j, 1]
             fz += flat[j, 2]
-        force[n, 0] = fx
-        force[n, 1] = fy
-        force[n, 2] = fz
+        # added, not stored: contact (asked first) has already put its forces here
+        force[n, 0] += fx
+        force[n, 1] += fy
+        force[n, 2] += fz
     e_int = 0.0
     e_hg = 0.0
     e_bv = 0.0
