@@ -406,6 +406,17 @@ def test_bench_kcc_runs_the_whole_cube_past_the_peak():
     pop = r["population"]
     assert pop["softening"] > 0.0
     assert pop["elastic"] + pop["hardening"] + pop["softening"] == pytest.approx(1.0, abs=1e-12)  # no NaN state
+    # the three populations, timed in the same rounds; what the timed calls saw (counted): all elastic,
+    # the preload's mix, all plastic with both branches
+    pops = r["populations"]
+    assert set(pops) == {"elastic", "mix", "plastic"}
+    assert pops["mix"]["ratio"] == r["ratio"] and len(pops["plastic"]["runs"]) == 2
+    assert pops["elastic"]["seen"]["elastic"] == 1.0
+    assert pops["plastic"]["seen"]["elastic"] == 0.0
+    assert min(pops["plastic"]["seen"]["hardening"], pops["plastic"]["seen"]["softening"]) > 0.3
+    assert pops["mix"]["seen"]["softening"] > 0.0
+    for p in pops.values():
+        assert sum(p["seen"].values()) == pytest.approx(1.0, abs=1e-12)
 
 
 # slow: four more uuc runs (and its own kernel specialisations to compile); the fe and coupled runs it repeats
