@@ -5,7 +5,7 @@
 
 Compiles (into a throw-away numba cache, so the tree's cache is left alone) the SIMD phases of
 :mod:`fecrk.elements.hex_fe` (``_kinematics``, ``elastic_batch``, ``_forces_batch``; with ``--rk`` those of
-:mod:`fecrk.elements.hex_rk` too) for the types the production loop passes them, and with ``--full`` the production entry ``fe_forces`` itself (through a
+:mod:`fecrk.elements.hex_rk` too, with ``--kcc`` the K&C batch's screen and its row copies) for the types the production loop passes them, and with ``--full`` the production entry ``fe_forces`` itself (through a
 2 x 2 x 2 elastic run; it takes the material dispatch along, so a few minutes). Prints per function the
 numba / llvmlite / LLVM versions, the CPU and features numba targets, and counts of the machine code:
 packed double instructions on ymm (4 lanes) and xmm (2 lanes), scalar double instructions, FMAs,
@@ -71,7 +71,7 @@ def count_ir(ir: str) -> dict:
 
 def _short(symbol: str) -> str:
     m = re.search(r"(_kinematics|elastic_batch|_forces_batch|_fe_range|fe_forces|_gather\w*|materials_batch"
-                  r"|hourglass_forces_batch|_rows8_kinematics|_rows8_forces|material_update|\w+_update)", symbol)
+                  r"|hourglass_forces_batch|_screen_lanes|_kcc_rows_\w+|_rows8_kinematics|_rows8_forces|material_update|\w+_update)", symbol)
     return m.group(1) if m else symbol[:40]
 
 
@@ -79,6 +79,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--full", action="store_true", help="also compile the production entry fe_forces")
     ap.add_argument("--rk", action="store_true", help="also the RK family's SIMD phases (fecrk.elements.hex_rk)")
+    ap.add_argument("--kcc", action="store_true",
+                    help="also the K&C batch's SIMD phases (its elastic screen, fecrk.materials.kcc_batch)")
     ap.add_argument("--remarks", action="store_true", help="print LLVM's loop-vectorize remarks")
     ap.add_argument("--dump", default=None, help="write each function's .s and .ll into this folder")
     ap.add_argument("--json", default=None, help="also write the counts to this file")
@@ -114,6 +116,14 @@ def main(argv=None) -> int:
         wr[hex_fe.ROW_RHO * nb:(hex_fe.ROW_RHO + 1) * nb] = 1.0
         phases["_rows8_kinematics"] = (hex_rk._rows8_kinematics, (wr, nb, 1e-6))
         phases["_rows8_forces"] = (hex_rk._rows8_forces, (wr, nb, 1e-6, 1.5, 0.06))
+    if args.kcc:
+        from fecrk.materials import kcc_batch
+        from fecrk.materials.kcc import KCCConcrete
+        kw = np.zeros(kcc_batch.KCC_ROWS * nb)
+        kw[:kcc_batch.N_PARAMS] = KCCConcrete.from_fc(39.9e6).params
+        phases["_screen_lanes"] = (kcc_batch._screen_lanes, (kw, nb))
+        phases["_kcc_rows_in"] = (hex_fe._kcc_rows_in, (w, nb))
+        phases["_kcc_rows_out"] = (hex_fe._kcc_rows_out, (w, nb))
     if args.full:
         from mpi4py import MPI
         from fecrk.materials import LinearElastic

@@ -23,9 +23,13 @@ from fecrk.elements.hex_ops import (cbrt_s, inverse_butterfly_t, jacobian_surely
                                     min_corner_jacobian_t, velocity_gradient_i, volume_derivatives_i, walsh_forward_t)
 from fecrk.contributors import NO_LIMIT, ForceContributor
 from fecrk.jit import StepKernel, simd_batch
-from fecrk.materials.base import KIND_ELASTIC
+from fecrk.materials.base import KIND_ELASTIC, KIND_KCC
 from fecrk.materials.elastic import P_LAMBDA, P_MU
 from fecrk.materials.dispatch import material_update
+from fecrk.materials.kcc_batch import KB_E, KB_KFAIL, KB_LEN, KB_MOD, KB_S, KCC_ROWS
+from fecrk.materials.kcc_batch import LANES as KCC_LANES
+from fecrk.materials.kcc_batch import batch_ready as kcc_batch_ready
+from fecrk.materials.kcc_batch import kcc_batch_update
 from fecrk.state import PointState
 
 FAIL_NONE = 0
@@ -81,6 +85,7 @@ def point_time_step(vol, area, modulus, rho, tr_d, bulk_quadratic, bulk_linear):
 #: L1 between the phases: per cell 142 / 138 / 133 / 124 ns at 64 / 32 / 16 / 8 (one process, alternating;
 #: results are the same bit for bit at any size)
 BATCH = 8
+assert KCC_LANES == BATCH, "the K&C batch region (fecrk.materials.kcc_batch.LANES) needs the FE batch size"
 ROW_X = 0          # 24 rows: x of node I, component i at ROW_X + 3 I + i (end of step)
 ROW_V = 24         # 24 rows: v^{n+1/2}
 ROW_S = 48         # 6 rows: stress (rotated, then updated by the material)
@@ -103,7 +108,8 @@ ROW_DBV = 114      # bulk-viscosity work increment
 ROW_CERT = 115     # 1 when the Jacobian bound proves the cell uninverted
 ROW_KFAIL = 116    # 1 when the mid-step volume is not positive
 ROW_DTHG = 117     # the viscous hourglass limit of the stable step alone
-NUM_ROWS = 118
+ROW_KCC = 118      # KCC_ROWS rows: the K&C batch's region (fecrk.materials.kcc_batch), used by the material phase only
+NUM_ROWS = ROW_KCC + KCC_ROWS
 MATERIAL_BUFFER = NUM_ROWS * BATCH    # then 6 + 6 doubles: stress and strain increment handed to a material update
 #: Length of the scratch array one kernel call needs (float64)
 SCRATCH_SIZE = MATERIAL_BUFFER + 12
@@ -312,9 +318,38 @@ def elastic_batch(w, nb):
         lane_set(w, ROW_MOD, c, lam + 2.0 * mu)
 
 
+@simd_batch
+def _kcc_rows_in(w, nb):
+    """SIMD: the rows the K&C batch reads, copied into its region (stress, strain increment, length, flags)."""
+    for c in range(nb):
+        for i in range(6):
+            lane_set(w, ROW_KCC + KB_S + i, c, lane_get(w, ROW_S + i, c))
+            lane_set(w, ROW_KCC + KB_E + i, c, lane_get(w, ROW_E + i, c))
+        lane_set(w, ROW_KCC + KB_LEN, c, lane_get(w, ROW_LEN, c))
+        lane_set(w, ROW_KCC + KB_KFAIL, c, lane_get(w, ROW_KFAIL, c))
+        lane_set(w, ROW_KCC + KB_MOD, c, lane_get(w, ROW_MOD, c))
+
+
+@simd_batch
+def _kcc_rows_out(w, nb):
+    """SIMD: the K&C batch's stress and modulus back into the FE rows."""
+    for c in range(nb):
+        for i in range(6):
+            lane_set(w, ROW_S + i, c, lane_get(w, ROW_KCC + KB_S + i, c))
+        lane_set(w, ROW_MOD, c, lane_get(w, ROW_KCC + KB_MOD, c))
+
+
 @numba.njit(cache=True)
 def materials_batch(points, k0, nb, point_part, kinds, params, history, dt, w, sbuf, dbuf):
-    """Scalar material calls of a batch through the dispatch (any model); skips failed points."""
+    """Material calls of a batch: a batch of one K&C part (rate effects off) through the K&C batch update
+    (elastic screen in SIMD lanes, fecrk.materials.kcc_batch), any other point by point through the
+    dispatch (any model); skips failed points."""
+    if kcc_batch_ready(points, k0, nb, point_part, kinds, params, KIND_KCC):
+        _kcc_rows_in(w, nb)
+        kcc_batch_update(w[ROW_KCC * BATCH:(ROW_KCC + KCC_ROWS) * BATCH], nb, params[point_part[points[k0]]],
+                         history, points, k0, dt, sbuf, dbuf)
+        _kcc_rows_out(w, nb)
+        return
     for c in range(nb):
         if w[ROW_KFAIL * BATCH + c] != 0.0:
             continue

@@ -1,0 +1,373 @@
+"""K&C updates of a SIMD batch of FE points: the elastic screen in vector lanes, the return point by point.
+
+:func:`fecrk.materials.kcc.kcc_update` begins with an exact elastic screen (EOS pressure, the three
+strength surfaces at r' = 1, psi(p), and q_tr <= psi y: elastic for every Lode angle). Called point by
+point inside the FE batches it is scalar, and it is most of the cost of an elastic K&C point. Here the
+screen runs over the batch's lanes at once (:func:`_screen_lanes`, compiled as a SIMD loop: each table
+lookup and each branch of the surfaces is a chain of selects, so all lanes do the same arithmetic);
+lanes that pass it get the elastic result there, and only the others call :func:`kcc_update` (which
+screens again and returns). The arithmetic of an elastic lane is that of :func:`kcc_update`, operation
+for operation, and a lane passes the screen exactly when :func:`kcc_update`'s screen passes it, so
+results are the same bit for bit.
+
+The batch works in its own region of the FE scratch, :data:`KCC_ROWS` rows of :data:`LANES` doubles:
+first a copy of the parameter array (so that the SIMD loop touches one array only), then per lane the
+stress (in/out), the strain increment, the cell length, the failed flag, the modulus (out), the
+history values the screen needs and the elastic flag. The FE loop copies its rows in and out
+(:mod:`fecrk.elements.hex_fe`, ``materials_batch``). Rate effects need the DIF at the trial pressure (a
+power law of the strain rate): such parameter sets take the point-by-point update (:func:`batch_ready`).
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+from numba.np.unsafe.ndarray import to_fixed_tuple
+
+from fecrk.jit import simd_batch
+from fecrk.materials import kcc_params as kp
+from fecrk.materials.kcc import (H_DELTA, H_DIF, H_EPS_P, H_EPS_V, H_EPS_V_MIN, H_EPS_V_PL, H_LAMBDA, H_RATE,
+                                 N_DAMAGE, N_EOS, N_PARAMS, P_A0, P_A0Y, P_A1, P_A1F, P_A1Y, P_A2, P_A2F,
+                                 P_A2Y, P_ALPHA, P_EOS_EPS, P_EOS_K, P_EOS_P, P_ETA, P_FC, P_FT, P_FYC, P_LAM,
+                                 P_LAMBDA_M, P_NU, P_PSI_1, P_PSI_B, P_RATE_ON, kcc_update)
+
+#: lanes of a batch (the FE batch size, checked by hex_fe)
+LANES = 8
+KB_S = 0                     # 6 rows: stress (rotated, in; updated, out)
+KB_E = KB_S + 6              # 6 rows: strain increment
+KB_LEN = KB_E + 6            # cell length (m)
+KB_KFAIL = KB_LEN + 1        # non-zero: the point failed in the kinematics, skip it
+KB_MOD = KB_KFAIL + 1        # P-wave modulus (out)
+KB_EPS_V = KB_MOD + 1        # history eps_v (in), the new eps_v of an elastic lane (out)
+KB_EPS_PL = KB_EPS_V + 1     # history plastic volume strain (in)
+KB_EPS_MIN = KB_EPS_PL + 1   # history eps_v_min (in), the new one of an elastic lane (out)
+KB_LAM = KB_EPS_MIN + 1      # history lambda (in)
+KB_ELASTIC = KB_LAM + 1      # 1.0 when the lane passed the elastic screen (out)
+#: rows of the batch's scratch region
+KCC_ROWS = KB_ELASTIC + 1
+
+
+@numba.njit(cache=True, inline="always")
+def _get(kw, row, c):
+    return kw[numba.uint64(row * LANES + c)]
+
+
+@numba.njit(cache=True, inline="always")
+def _set(kw, row, c, value):
+    kw[numba.uint64(row * LANES + c)] = value
+
+
+@numba.njit(cache=True, inline="always")
+def _eos_lanes(prm, eps, eps_min):
+    """:func:`fecrk.materials.kcc._eos` with the segment chosen by selects (same arithmetic)."""
+    if eps < eps_min:
+        eps_min = eps
+    # the first segment j whose lower end eps[j + 1] <= eps_min; the last one if none
+    ea = prm[P_EOS_EPS + N_EOS - 2]
+    eb = prm[P_EOS_EPS + N_EOS - 1]
+    pa = prm[P_EOS_P + N_EOS - 2]
+    pb = prm[P_EOS_P + N_EOS - 1]
+    ka = prm[P_EOS_K + N_EOS - 2]
+    kb = prm[P_EOS_K + N_EOS - 1]
+    # unrolled by hand (j = 7 down to 0): constant table indices, no inner loop in the lane loop
+    hit = eps_min >= prm[P_EOS_EPS + 8]
+    ea = prm[P_EOS_EPS + 7] if hit else ea
+    eb = prm[P_EOS_EPS + 8] if hit else eb
+    pa = prm[P_EOS_P + 7] if hit else pa
+    pb = prm[P_EOS_P + 8] if hit else pb
+    ka = prm[P_EOS_K + 7] if hit else ka
+    kb = prm[P_EOS_K + 8] if hit else kb
+    hit = eps_min >= prm[P_EOS_EPS + 7]
+    ea = prm[P_EOS_EPS + 6] if hit else ea
+    eb = prm[P_EOS_EPS + 7] if hit else eb
+    pa = prm[P_EOS_P + 6] if hit else pa
+    pb = prm[P_EOS_P + 7] if hit else pb
+    ka = prm[P_EOS_K + 6] if hit else ka
+    kb = prm[P_EOS_K + 7] if hit else kb
+    hit = eps_min >= prm[P_EOS_EPS + 6]
+    ea = prm[P_EOS_EPS + 5] if hit else ea
+    eb = prm[P_EOS_EPS + 6] if hit else eb
+    pa = prm[P_EOS_P + 5] if hit else pa
+    pb = prm[P_EOS_P + 6] if hit else pb
+    ka = prm[P_EOS_K + 5] if hit else ka
+    kb = prm[P_EOS_K + 6] if hit else kb
+    hit = eps_min >= prm[P_EOS_EPS + 5]
+    ea = prm[P_EOS_EPS + 4] if hit else ea
+    eb = prm[P_EOS_EPS + 5] if hit else eb
+    pa = prm[P_EOS_P + 4] if hit else pa
+    pb = prm[P_EOS_P + 5] if hit else pb
+    ka = prm[P_EOS_K + 4] if hit else ka
+    kb = prm[P_EOS_K + 5] if hit else kb
+    hit = eps_min >= prm[P_EOS_EPS + 4]
+    ea = prm[P_EOS_EPS + 3] if hit else ea
+    eb = prm[P_EOS_EPS + 4] if hit else eb
+    pa = prm[P_EOS_P + 3] if hit else pa
+    pb = prm[P_EOS_P + 4] if hit else pb
+    ka = prm[P_EOS_K + 3] if hit else ka
+    kb = prm[P_EOS_K + 4] if hit else kb
+    hit = eps_min >= prm[P_EOS_EPS + 3]
+    ea = prm[P_EOS_EPS + 2] if hit else ea
+    eb = prm[P_EOS_EPS + 3] if hit else eb
+    pa = prm[P_EOS_P + 2] if hit else pa
+    pb = prm[P_EOS_P + 3] if hit else pb
+    ka = prm[P_EOS_K + 2] if hit else ka
+    kb = prm[P_EOS_K + 3] if hit else kb
+    hit = eps_min >= prm[P_EOS_EPS + 2]
+    ea = prm[P_EOS_EPS + 1] if hit else ea
+    eb = prm[P_EOS_EPS + 2] if hit else eb
+    pa = prm[P_EOS_P + 1] if hit else pa
+    pb = prm[P_EOS_P + 2] if hit else pb
+    ka = prm[P_EOS_K + 1] if hit else ka
+    kb = prm[P_EOS_K + 2] if hit else kb
+    hit = eps_min >= prm[P_EOS_EPS + 1]
+    ea = prm[P_EOS_EPS + 0] if hit else ea
+    eb = prm[P_EOS_EPS + 1] if hit else eb
+    pa = prm[P_EOS_P + 0] if hit else pa
+    pb = prm[P_EOS_P + 1] if hit else pb
+    ka = prm[P_EOS_K + 0] if hit else ka
+    kb = prm[P_EOS_K + 1] if hit else kb
+    t = (eps_min - ea) / (eb - ea)
+    p_load = pa + t * (pb - pa)
+    t = 1.0 if t > 1.0 else t
+    kmod = ka + t * (kb - ka)
+    return p_load - kmod * (eps - eps_min), kmod, eps_min
+
+
+@numba.njit(cache=True, inline="always")
+def _eta_lanes(prm, lam):
+    """:func:`fecrk.materials.kcc._eta_of_lambda` with the segment chosen by selects (same arithmetic)."""
+    la = 0.0
+    lb = 1.0
+    ea = 0.0
+    eb = 0.0
+    # unrolled by hand (k = 11 down to 0), as in _eos_lanes
+    hit = lam <= prm[P_LAM + 12]
+    la = prm[P_LAM + 11] if hit else la
+    lb = prm[P_LAM + 12] if hit else lb
+    ea = prm[P_ETA + 11] if hit else ea
+    eb = prm[P_ETA + 12] if hit else eb
+    hit = lam <= prm[P_LAM + 11]
+    la = prm[P_LAM + 10] if hit else la
+    lb = prm[P_LAM + 11] if hit else lb
+    ea = prm[P_ETA + 10] if hit else ea
+    eb = prm[P_ETA + 11] if hit else eb
+    hit = lam <= prm[P_LAM + 10]
+    la = prm[P_LAM + 9] if hit else la
+    lb = prm[P_LAM + 10] if hit else lb
+    ea = prm[P_ETA + 9] if hit else ea
+    eb = prm[P_ETA + 10] if hit else eb
+    hit = lam <= prm[P_LAM + 9]
+    la = prm[P_LAM + 8] if hit else la
+    lb = prm[P_LAM + 9] if hit else lb
+    ea = prm[P_ETA + 8] if hit else ea
+    eb = prm[P_ETA + 9] if hit else eb
+    hit = lam <= prm[P_LAM + 8]
+    la = prm[P_LAM + 7] if hit else la
+    lb = prm[P_LAM + 8] if hit else lb
+    ea = prm[P_ETA + 7] if hit else ea
+    eb = prm[P_ETA + 8] if hit else eb
+    hit = lam <= prm[P_LAM + 7]
+    la = prm[P_LAM + 6] if hit else la
+    lb = prm[P_LAM + 7] if hit else lb
+    ea = prm[P_ETA + 6] if hit else ea
+    eb = prm[P_ETA + 7] if hit else eb
+    hit = lam <= prm[P_LAM + 6]
+    la = prm[P_LAM + 5] if hit else la
+    lb = prm[P_LAM + 6] if hit else lb
+    ea = prm[P_ETA + 5] if hit else ea
+    eb = prm[P_ETA + 6] if hit else eb
+    hit = lam <= prm[P_LAM + 5]
+    la = prm[P_LAM + 4] if hit else la
+    lb = prm[P_LAM + 5] if hit else lb
+    ea = prm[P_ETA + 4] if hit else ea
+    eb = prm[P_ETA + 5] if hit else eb
+    hit = lam <= prm[P_LAM + 4]
+    la = prm[P_LAM + 3] if hit else la
+    lb = prm[P_LAM + 4] if hit else lb
+    ea = prm[P_ETA + 3] if hit else ea
+    eb = prm[P_ETA + 4] if hit else eb
+    hit = lam <= prm[P_LAM + 3]
+    la = prm[P_LAM + 2] if hit else la
+    lb = prm[P_LAM + 3] if hit else lb
+    ea = prm[P_ETA + 2] if hit else ea
+    eb = prm[P_ETA + 3] if hit else eb
+    hit = lam <= prm[P_LAM + 2]
+    la = prm[P_LAM + 1] if hit else la
+    lb = prm[P_LAM + 2] if hit else lb
+    ea = prm[P_ETA + 1] if hit else ea
+    eb = prm[P_ETA + 2] if hit else eb
+    hit = lam <= prm[P_LAM + 1]
+    la = prm[P_LAM + 0] if hit else la
+    lb = prm[P_LAM + 1] if hit else lb
+    ea = prm[P_ETA + 0] if hit else ea
+    eb = prm[P_ETA + 1] if hit else eb
+    inside = lam <= prm[P_LAM + 12]
+    eta = ea + (eb - ea) * (lam - la) / (lb - la) if inside else prm[P_ETA + N_DAMAGE - 1]
+    return prm[P_ETA] if lam <= prm[P_LAM] else eta
+
+
+@numba.njit(cache=True, inline="always")
+def _psi_lanes(prm, ps):
+    """:func:`fecrk.materials.kcc._psi` by selects (same arithmetic)."""
+    fc = prm[P_FC]
+    psi_1 = prm[P_PSI_1]
+    psi_b = prm[P_PSI_B]
+    p1 = fc / 3.0
+    pb = 2.0 * prm[P_ALPHA] * fc / 3.0
+    p3 = 3.0 * fc
+    p4 = kp.PSI_ONE_AT_P_PER_FC * fc
+    v1 = 0.5 + (psi_1 - 0.5) * ps / p1
+    v2 = psi_1 + (psi_b - psi_1) * (ps - p1) / (pb - p1)
+    v3 = psi_b + (kp.PSI_AT_3FC - psi_b) * (ps - pb) / (p3 - pb)
+    v4 = kp.PSI_AT_3FC + (1.0 - kp.PSI_AT_3FC) * (ps - p3) / (p4 - p3)
+    out = 1.0 if not ps < p4 else v4
+    out = v3 if ps <= p3 else out
+    out = v2 if ps <= pb else out
+    out = v1 if ps <= p1 else out
+    return 0.5 if ps <= 0.0 else out
+
+
+@numba.njit(cache=True, inline="always")
+def _pos(x):
+    """max(0.0, x) as :func:`fecrk.materials.kcc` evaluates it."""
+    return max(0.0, x)
+
+
+@numba.njit(cache=True, inline="always")
+def _surfaces_lanes(prm, ps, psi):
+    """(ym, yy, yr): :func:`fecrk.materials.kcc._max_surface`, ``_yield_surface``, ``_residual_surface`` at
+    rf = 1, by selects (same arithmetic)."""
+    fc = prm[P_FC]
+    ft = prm[P_FT]
+    fyc = prm[P_FYC]
+    m_hi = prm[P_A0] + ps / (prm[P_A1] + prm[P_A2] * ps)
+    m_mid = 1.5 * (ps + ft) / psi
+    m_lo = _pos(3.0 * (ps + ft))
+    ym = m_hi if ps >= fc / 3.0 else (m_mid if ps >= 0.0 else m_lo)
+    y_hi = prm[P_A0Y] + ps / (prm[P_A1Y] + prm[P_A2Y] * ps)
+    y_mid = 1.35 * ft + 3.0 * ps * (1.0 - 1.35 * ft / fyc)
+    y_lo = _pos(1.35 * (ps + ft))
+    yy = y_hi if ps >= fyc / 3.0 else (y_mid if ps >= 0.0 else y_lo)
+    r_hi = ps / (prm[P_A1F] + prm[P_A2F] * ps)
+    yr = 0.0 if ps <= 0.0 else r_hi
+    return ym, yy, yr
+
+
+@simd_batch
+def _screen_lanes(kw, nb, prm):
+    """SIMD: the elastic screen of :func:`fecrk.materials.kcc.kcc_update` (rate effects off: rf = 1) in every
+    lane; a lane that passes gets the elastic stress, modulus, eps_v and eps_v_min, the others keep
+    their inputs."""
+    nu = prm[P_NU]
+    ft = prm[P_FT]
+    lam_m = prm[P_LAMBDA_M]
+    for c in range(nb):
+        d0 = _get(kw, KB_E, c)
+        d1 = _get(kw, KB_E + 1, c)
+        d2 = _get(kw, KB_E + 2, c)
+        d3 = _get(kw, KB_E + 3, c)
+        d4 = _get(kw, KB_E + 4, c)
+        d5 = _get(kw, KB_E + 5, c)
+        r0 = _get(kw, KB_S, c)
+        r1 = _get(kw, KB_S + 1, c)
+        r2 = _get(kw, KB_S + 2, c)
+        r3 = _get(kw, KB_S + 3, c)
+        r4 = _get(kw, KB_S + 4, c)
+        r5 = _get(kw, KB_S + 5, c)
+        eps_v_old = _get(kw, KB_EPS_V, c)
+        eps_min_old = _get(kw, KB_EPS_MIN, c)
+        mod_old = _get(kw, KB_MOD, c)
+        lam = _get(kw, KB_LAM, c)
+        # kcc_update up to its screen, with rf = 1 (p / 1 and 1 * y are exact)
+        tr = d0 + d1 + d2
+        eps_v = eps_v_old + tr
+        p_tr, kmod, eps_min = _eos_lanes(prm, eps_v - _get(kw, KB_EPS_PL, c), eps_min_old)
+        g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
+        two_g = 2.0 * g
+        p_old = -(r0 + r1 + r2) / 3.0
+        m = tr / 3.0
+        s0 = r0 + p_old + two_g * (d0 - m)
+        s1 = r1 + p_old + two_g * (d1 - m)
+        s2 = r2 + p_old + two_g * (d2 - m)
+        s3 = r3 + two_g * d3
+        s4 = r4 + two_g * d4
+        s5 = r5 + two_g * d5
+        j2 = 0.5 * (s0 * s0 + s1 * s1 + s2 * s2) + s3 * s3 + s4 * s4 + s5 * s5
+        q_tr = math.sqrt(3.0 * j2)
+        eta0 = _eta_lanes(prm, lam)
+        hardening = lam < lam_m
+        p_cut = -(ft if hardening else eta0 * ft)
+        psi = _psi_lanes(prm, p_tr)
+        ym, yy, yr = _surfaces_lanes(prm, p_tr, psi)
+        y_soft = (_pos(3.0 * (p_tr + eta0 * ft)) if p_tr < 0.0 else yr + eta0 * (ym - yr))
+        y1 = yy + eta0 * (ym - yy) if hardening else y_soft
+        r_min = 1.0 if psi >= 1.0 else psi * (1.0 - 1e-12)
+        # a failed lane keeps its inputs, as the point-by-point loop skips it
+        elastic = p_tr >= p_cut and q_tr <= r_min * y1 and _get(kw, KB_KFAIL, c) == 0.0
+        # the elastic result (scale 1, p = p_tr), or the inputs kept for the point-by-point update
+        _set(kw, KB_S, c, s0 - p_tr if elastic else r0)
+        _set(kw, KB_S + 1, c, s1 - p_tr if elastic else r1)
+        _set(kw, KB_S + 2, c, s2 - p_tr if elastic else r2)
+        _set(kw, KB_S + 3, c, s3 if elastic else r3)
+        _set(kw, KB_S + 4, c, s4 if elastic else r4)
+        _set(kw, KB_S + 5, c, s5 if elastic else r5)
+        _set(kw, KB_MOD, c, kmod + 4.0 * g / 3.0 if elastic else mod_old)
+        _set(kw, KB_EPS_V, c, eps_v if elastic else eps_v_old)
+        _set(kw, KB_EPS_MIN, c, eps_min if elastic else eps_min_old)
+        _set(kw, KB_ELASTIC, c, 1.0 if elastic else 0.0)
+
+
+@numba.njit(cache=True)
+def batch_ready(points, k0, nb, point_part, kinds, params, kind_kcc):
+    """True when every point of the batch points[k0:k0+nb] is of one K&C part without rate effects."""
+    part = point_part[points[k0]]
+    if kinds[part] != kind_kcc or params[part, P_RATE_ON] > 0.5:
+        return False
+    for c in range(1, nb):
+        if point_part[points[k0 + c]] != part:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
+    """K&C update of the batch's lanes: the elastic screen in SIMD, :func:`kcc_update` for the others.
+
+    Args:
+        kw: the batch's region (:data:`KCC_ROWS` x :data:`LANES` doubles) with the lane rows KB_S, KB_E,
+            KB_LEN, KB_KFAIL and KB_MOD filled; on return KB_S holds the updated stress (Pa) and KB_MOD
+            the P-wave modulus (Pa) of every lane not failed.
+        nb: lanes in use; params: the part's K&C parameters (rate effects off, see :func:`batch_ready`);
+        history: (points, N_HISTORY+) history of all points, updated in place for the batch's points;
+        points, k0: the batch is points[k0:k0+nb]; dt: time step (s);
+        sbuf, dbuf: 6 doubles each, the stress and strain increment handed to :func:`kcc_update`.
+    """
+    for c in range(nb):
+        p = points[k0 + c]
+        _set(kw, KB_EPS_V, c, history[p, H_EPS_V])
+        _set(kw, KB_EPS_PL, c, history[p, H_EPS_V_PL])
+        _set(kw, KB_EPS_MIN, c, history[p, H_EPS_V_MIN])
+        _set(kw, KB_LAM, c, history[p, H_LAMBDA])
+    _screen_lanes(kw, nb, to_fixed_tuple(params, N_PARAMS))
+    lam_m = params[P_LAMBDA_M]
+    for c in range(nb):
+        if _get(kw, KB_KFAIL, c) != 0.0:
+            continue
+        p = points[k0 + c]
+        if _get(kw, KB_ELASTIC, c) != 0.0:
+            # kcc_update's history writes for dmu = 0, rf = 1, rate 0 (lambda and the plastic volume unchanged)
+            lam = history[p, H_LAMBDA]
+            history[p, H_DELTA] = 2.0 * lam / (lam + lam_m)
+            history[p, H_EPS_V] = _get(kw, KB_EPS_V, c)
+            history[p, H_EPS_P] += 0.0
+            history[p, H_EPS_V_MIN] = _get(kw, KB_EPS_MIN, c)
+            history[p, H_RATE] = 0.0
+            history[p, H_DIF] = 1.0
+        else:
+            for i in range(6):
+                sbuf[i] = _get(kw, KB_S + i, c)
+                dbuf[i] = _get(kw, KB_E + i, c)
+            modulus = kcc_update(params, sbuf, history[p], dbuf, dt, _get(kw, KB_LEN, c))
+            for i in range(6):
+                _set(kw, KB_S + i, c, sbuf[i])
+            _set(kw, KB_MOD, c, modulus)
