@@ -403,10 +403,23 @@ def _y_of_eta(params, eta, hardening, ym, yy, yr, wr, ps):
 
 @numba.njit(cache=True)
 def _failure(params, p, lam, cos_t, rf):
-    """Failure surface sqrt(3 J2) limit y(p, lambda, theta) (Pa)."""
-    ym, yy, yr, wr, ps = _surface_set(params, p, cos_t, rf)
+    """Failure surface sqrt(3 J2) limit y(p, lambda, theta) (Pa).
+
+    The arithmetic of ``_y_of_eta(..., _surface_set(...))``, evaluating only the surfaces the branch uses
+    (the return map calls it two to six times per plastic point): the same result bit for bit.
+    """
+    ps = p if rf == 1.0 else p / rf       # p / 1 is p exactly: the division is skipped, not changed
+    psi = _psi(params, ps)
+    wr = _willam_warnke(cos_t, psi) * rf
     eta = _eta_of_lambda(params, lam)
-    return _y_of_eta(params, eta, lam < params[P_LAMBDA_M], ym, yy, yr, wr, ps)
+    if lam < params[P_LAMBDA_M]:
+        yy = wr * _yield_surface(params, ps)
+        return yy + eta * (wr * _max_surface(params, ps, psi) - yy)
+    if ps < 0.0:
+        # Release III tension softening: eta dsigma_m(p/eta) = 3 (p + eta ft)
+        return wr * max(0.0, 3.0 * (ps + eta * params[P_FT]))
+    yr = wr * _residual_surface(params, ps)
+    return yr + eta * (wr * _max_surface(params, ps, psi) - yr)
 
 
 @numba.njit(cache=True)

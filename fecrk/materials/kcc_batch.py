@@ -10,12 +10,14 @@ screens again and returns). The arithmetic of an elastic lane is that of :func:`
 for operation, and a lane passes the screen exactly when :func:`kcc_update`'s screen passes it, so
 results are the same bit for bit.
 
-The batch works in its own region of the FE scratch, :data:`KCC_ROWS` rows of :data:`LANES` doubles:
-first a copy of the parameter array (so that the SIMD loop touches one array only), then per lane the
-stress (in/out), the strain increment, the cell length, the failed flag, the modulus (out), the
+The batch works in its own region of the FE scratch, :data:`KCC_ROWS` rows of :data:`LANES` doubles per
+lane: the stress (in/out), the strain increment, the cell length, the failed flag, the modulus (out), the
 history values the screen needs and the elastic flag. The FE loop copies its rows in and out
-(:mod:`fecrk.elements.hex_fe`, ``materials_batch``). Rate effects need the DIF at the trial pressure (a
-power law of the strain rate): such parameter sets take the point-by-point update (:func:`batch_ready`).
+(:mod:`fecrk.elements.hex_fe`, ``materials_batch``). The SIMD loop gets the parameters as a tuple (values,
+not memory: loads from an array it also stores to would be "unsafe dependent memory operations" to LLVM's
+vectoriser) and every table lookup unrolled by hand with constant indices (an inner loop, or a tuple
+index that is not a constant, keeps it scalar). Rate effects need the DIF at the trial pressure (a power
+law of the strain rate): such parameter sets take the point-by-point update (:func:`batch_ready`).
 """
 from __future__ import annotations
 
@@ -30,6 +32,9 @@ from fecrk.materials.kcc import (H_DELTA, H_DIF, H_EPS_P, H_EPS_V, H_EPS_V_MIN, 
                                  N_DAMAGE, N_EOS, N_PARAMS, P_A0, P_A0Y, P_A1, P_A1F, P_A1Y, P_A2, P_A2F,
                                  P_A2Y, P_ALPHA, P_EOS_EPS, P_EOS_K, P_EOS_P, P_ETA, P_FC, P_FT, P_FYC, P_LAM,
                                  P_LAMBDA_M, P_NU, P_PSI_1, P_PSI_B, P_RATE_ON, kcc_update)
+
+# _eos_lanes and _eta_lanes unroll the tables by hand
+assert N_EOS == 10 and N_DAMAGE == 13, "kcc_batch unrolls 10-point EOS and 13-point damage tables"
 
 #: lanes of a batch (the FE batch size, checked by hex_fe)
 LANES = 8
