@@ -1,12 +1,14 @@
 #!/usr/bin/env python3
 """``fecrk bench kcc`` in two checkouts, alternating fresh processes: the three K&C populations before and after.
 
-    python3 scripts/bench_trees.py OLD_TREE NEW_TREE [--rounds 3] [--cells N]
+    /usr/bin/python3 scripts/bench_trees.py OLD_TREE NEW_TREE [--rounds 3] [--inner 9] [--cells N]
 
-Each round runs ``fecrk bench kcc --json`` once with each tree's own ``.venv/bin/python`` (from that
-tree, so each loads its own kernels), the order swapped every round so that a change of the machine's
-load falls on both. The bench's ratios (each population against the elastic step, measured side by side
-inside one process) are printed per run, then their medians over the rounds per tree and new / old.
+Each round runs ``bench_kcc(cells, rounds=inner)`` (what ``fecrk bench kcc --json`` runs, with ``inner``
+timed rounds) once with each tree's own ``.venv/bin/python`` (from that tree, so each loads its own
+kernels), the order swapped every round so that a change of the machine's load falls on both. The
+bench's ratios (each population against the elastic step, measured side by side inside one process:
+best of the inner rounds, and the median of the inner rounds' ratios, the steadier figure on a loaded
+machine) are printed per run, then their medians over the rounds per tree and new / old.
 Both trees need the three-population bench (``fecrk.bench.kcc`` with ``populations``).
 """
 from __future__ import annotations
@@ -20,10 +22,11 @@ import subprocess
 POPULATIONS = ("elastic", "mix", "plastic")
 
 
-def bench_once(tree: str, cells) -> dict:
-    """One ``fecrk bench kcc --json`` in a fresh process of ``tree``'s venv (its JSON as a dict)."""
-    cmd = [os.path.join(tree, ".venv", "bin", "python"), "-m", "fecrk.cli", "bench", "kcc", "--json"]
-    cmd += ["--cells", str(cells)] if cells else []
+def bench_once(tree: str, cells, inner: int) -> dict:
+    """One ``bench_kcc`` in a fresh process of ``tree``'s venv (its JSON as a dict)."""
+    code = ("import json; from fecrk.bench.kcc import bench_kcc; "
+            f"print(json.dumps(bench_kcc(cells={int(cells or 20)}, rounds={int(inner)})))")
+    cmd = [os.path.join(tree, ".venv", "bin", "python"), "-c", code]
     env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "PMI_", "PYTHONPATH"))}
     out = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
@@ -34,25 +37,29 @@ def main(argv=None) -> int:
     ap.add_argument("old")
     ap.add_argument("new")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--inner", type=int, default=9, help="timed rounds inside each bench process")
     ap.add_argument("--cells", type=int, default=None)
     args = ap.parse_args(argv)
     trees = {"old": os.path.abspath(args.old), "new": os.path.abspath(args.new)}
     ratios = {t: {p: [] for p in POPULATIONS} for t in trees}
+    medians = {t: {p: [] for p in POPULATIONS} for t in trees}
     for r in range(args.rounds):
         for t in (("old", "new") if r % 2 == 0 else ("new", "old")):
-            res = bench_once(trees[t], args.cells)
+            res = bench_once(trees[t], args.cells, args.inner)
             line = []
             for p in POPULATIONS:
                 pop = res["populations"][p]
                 ratios[t][p].append(pop["ratio"])
+                medians[t][p].append(pop["ratio_median_of_rounds"])
                 seen = "/".join(f"{pop['seen'][k]:.3f}" for k in ("elastic", "hardening", "softening"))
                 line.append(f"{p} {pop['ratio']:.2f} (median {pop['ratio_median_of_rounds']:.2f}; seen e/h/s {seen})")
             print(f"round {r} {t}: elastic step {res['elastic_ns_per_element_cycle']:.1f} ns; " + "; ".join(line),
                   flush=True)
-    print("median over the rounds of the best-of ratio (population / elastic step):")
-    for p in POPULATIONS:
-        old, new = statistics.median(ratios["old"][p]), statistics.median(ratios["new"][p])
-        print(f"  {p:8s} old {old:.2f}  new {new:.2f}  new/old {new / old:.3f}")
+    for label, table in (("best-of ratio", ratios), ("median-of-inner-rounds ratio", medians)):
+        print(f"median over the rounds of the {label} (population / elastic step):")
+        for p in POPULATIONS:
+            old, new = statistics.median(table["old"][p]), statistics.median(table["new"][p])
+            print(f"  {p:8s} old {old:.2f}  new {new:.2f}  new/old {new / old:.3f}")
     return 0
 
 

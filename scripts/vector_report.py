@@ -71,7 +71,7 @@ def count_ir(ir: str) -> dict:
 
 def _short(symbol: str) -> str:
     m = re.search(r"(_kinematics|elastic_batch|_forces_batch|_fe_range|fe_forces|_gather\w*|materials_batch"
-                  r"|hourglass_forces_batch|_screen_lanes|_kcc_rows_\w+|_rows8_kinematics|_rows8_forces|material_update|\w+_update)", symbol)
+                  r"|hourglass_forces_batch|_screen_lanes|_kcc_rows_in|_kcc_rows_out|_rows8_kinematics|_rows8_forces|material_update|\w+_update)", symbol)
     return m.group(1) if m else symbol[:40]
 
 
@@ -120,8 +120,8 @@ def main(argv=None) -> int:
         from fecrk.materials import kcc_batch
         from fecrk.materials.kcc import KCCConcrete
         kw = np.zeros(kcc_batch.KCC_ROWS * nb)
-        kw[:kcc_batch.N_PARAMS] = KCCConcrete.from_fc(39.9e6).params
-        phases["_screen_lanes"] = (kcc_batch._screen_lanes, (kw, nb))
+        prm = tuple(float(x) for x in KCCConcrete.from_fc(39.9e6).params)     # UniTuple, as the batch passes it
+        phases["_screen_lanes"] = (kcc_batch._screen_lanes, (kw, nb, prm))
         phases["_kcc_rows_in"] = (hex_fe._kcc_rows_in, (w, nb))
         phases["_kcc_rows_out"] = (hex_fe._kcc_rows_out, (w, nb))
     if args.full:
