@@ -777,8 +777,32 @@ def _confined_fade(params, ps, soft_c):
 
 
 @numba.njit(cache=True)
+def _store_state(stress, history, scale, s0, s1, s2, s3, s4, s5, p, lam, lam_m, eps_v, eff_dmu, eps_min,
+                 eps_pl, rate, rf, kmod, nu):
+    """Write the updated stress (deviator ``scale * s`` minus the pressure p) and history; returns K + 4G/3 (Pa)."""
+    stress[0] = scale * s0 - p
+    stress[1] = scale * s1 - p
+    stress[2] = scale * s2 - p
+    stress[3] = scale * s3
+    stress[4] = scale * s4
+    stress[5] = scale * s5
+    history[H_LAMBDA] = lam
+    history[H_DELTA] = 2.0 * lam / (lam + lam_m)
+    history[H_EPS_V] = eps_v
+    history[H_EPS_P] += eff_dmu
+    history[H_EPS_V_MIN] = eps_min
+    history[H_EPS_V_PL] = eps_pl
+    history[H_RATE] = rate
+    history[H_DIF] = rf
+    g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
+    return kmod + 4.0 * g / 3.0
+
+
+@numba.njit(cache=True)
 def kcc_update(params, stress, history, deps, dt, elem_length):
     """K&C Release III stress update of one integration point (see the module docstring).
+
+    The elastic screen here, then :func:`kcc_return` for a point that does not pass it.
 
     Args:
         params: float64[N_PARAMS] parameter array (layout P_*).
@@ -793,8 +817,7 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
     """
     tr = deps[0] + deps[1] + deps[2]
     eps_v = history[H_EPS_V] + tr
-    eps_pl = history[H_EPS_V_PL]
-    p_tr, kmod, eps_min = _eos(params, eps_v - eps_pl, history[H_EPS_V_MIN])
+    p_tr, kmod, eps_min = _eos(params, eps_v - history[H_EPS_V_PL], history[H_EPS_V_MIN])
     nu = params[P_NU]
     g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
     two_g = 2.0 * g
@@ -823,29 +846,68 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
     eta0 = _eta_of_lambda(params, lam)
     ft_cut = params[P_FT] if lam < lam_m else eta0 * params[P_FT]
     p_cut = -rf * ft_cut
-    dmu = 0.0
-    eff_dmu = 0.0       # effective plastic strain increment (full plastic strain norm)
-    scale = 1.0
-    p = p_tr
 
     # Elastic screen (exact, skips the Lode angle): every surface is r'(theta) times a Lode-free
     # value and r' >= psi, so q_tr <= psi * y(r' = 1) means q_tr <= y(theta) for every theta.
-    elastic = False
-    ps = p_tr / rf
     psi = 1.0
-    y1 = ym1 = yy1 = yr1 = 0.0
+    ym1 = yy1 = yr1 = 0.0
     if p_tr >= p_cut:
+        ps = p_tr / rf
         psi = _psi(params, ps)
         ym1 = rf * _max_surface(params, ps, psi)
         yy1 = rf * _yield_surface(params, ps)
         yr1 = rf * _residual_surface(params, ps)
         y1 = _y_of_eta(params, eta0, lam < lam_m, ym1, yy1, yr1, rf, ps)
         r_min = 1.0 if psi >= 1.0 else psi * (1.0 - 1e-12)   # margin: rounding of r'(theta)
-        elastic = q_tr <= r_min * y1
+        if q_tr <= r_min * y1:
+            return _store_state(stress, history, 1.0, s0, s1, s2, s3, s4, s5, p_tr, lam, lam_m, eps_v, 0.0,
+                                eps_min, history[H_EPS_V_PL], rate, rf, kmod, nu)
+    return kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod, s0, s1, s2, s3, s4, s5,
+                      j2, q_tr, rate, rf, eta0, psi, ym1, yy1, yr1)
 
-    if elastic:
-        pass
-    elif p_tr < p_cut:
+
+@numba.njit(cache=True)
+def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod, s0, s1, s2, s3, s4, s5, j2, q_tr,
+               rate, rf, eta0, psi, ym1, yy1, yr1):
+    """The part of :func:`kcc_update` after its elastic screen, for a point that did not pass it.
+
+    Takes what the screen computed (so that a caller that screens a batch of points at once, e.g.
+    :mod:`fecrk.materials.kcc_batch`, does not compute it again): the result is that of
+    :func:`kcc_update`, bit for bit.
+
+    Args:
+        params: float64[N_PARAMS] parameter array (layout P_*).
+        stress: float64[6] the rotated stress the step starts from (Pa), in; the updated stress, out.
+        history: float64[N_HISTORY] history (layout H_*) before the step, in/out.
+        elem_length: cell length (m).
+        eps_v: the new volumetric strain history + tr(deps) (-).
+        eps_min, p_tr, kmod: the trial EOS state at eps_v minus the plastic volume strain: most compacted
+            strain (-), pressure (Pa), unloading bulk modulus (Pa).
+        s0 ... s5: the trial deviator (Pa), Voigt order; j2 (Pa^2) its second invariant, q_tr =
+            sqrt(3 j2) (Pa).
+        rate, rf: strain rate (1/s) and DIF (-) (0 and 1 with rate effects off).
+        eta0: eta(lambda) of the history's lambda (-).
+        psi, ym1, yy1, yr1: psi(p_tr / rf) and rf dsigma_i(p_tr / rf) of the maximum, yield and residual
+            surfaces (Pa), the screen's values; ignored (any value) beyond the tensile pressure cut-off.
+
+    Returns:
+        K + 4G/3 (Pa) with the current unloading bulk modulus.
+    """
+    nu = params[P_NU]
+    g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
+    p_old = -(stress[0] + stress[1] + stress[2]) / 3.0
+    eps_pl = history[H_EPS_V_PL]
+    lam = history[H_LAMBDA]
+    lam_m = params[P_LAMBDA_M]
+    ft_cut = params[P_FT] if lam < lam_m else eta0 * params[P_FT]
+    p_cut = -rf * ft_cut
+    dmu = 0.0
+    eff_dmu = 0.0       # effective plastic strain increment (full plastic strain norm)
+    scale = 1.0
+    p = p_tr
+    ps = p_tr / rf
+
+    if p_tr < p_cut:
         # beyond the tensile pressure cut-off: open volume plastically, deviator to zero
         soft_scale = _soft_scale(params, elem_length)
         d_open = (p_cut - p_tr) / kmod
@@ -866,6 +928,7 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
                     + params[P_B3] * f_d * params[P_KD] * d_open)
         p, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min)
     else:
+        y1 = _y_of_eta(params, eta0, lam < lam_m, ym1, yy1, yr1, rf, ps)
         # Lode angle: cos(3 theta) = (3 sqrt3 / 2) J3 / J2^1.5, theta = 0 on the tensile meridian
         cos_t = 0.5                        # compressive meridian for a vanishing deviator
         if j2 > 1e-30 * (p_tr * p_tr + params[P_FT] * params[P_FT]):
@@ -939,22 +1002,8 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
                 eps_pl += dil * dmu
                 p, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min)
 
-    stress[0] = scale * s0 - p
-    stress[1] = scale * s1 - p
-    stress[2] = scale * s2 - p
-    stress[3] = scale * s3
-    stress[4] = scale * s4
-    stress[5] = scale * s5
-    history[H_LAMBDA] = lam
-    history[H_DELTA] = 2.0 * lam / (lam + lam_m)
-    history[H_EPS_V] = eps_v
-    history[H_EPS_P] += eff_dmu
-    history[H_EPS_V_MIN] = eps_min
-    history[H_EPS_V_PL] = eps_pl
-    history[H_RATE] = rate
-    history[H_DIF] = rf
-    g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
-    return kmod + 4.0 * g / 3.0
+    return _store_state(stress, history, scale, s0, s1, s2, s3, s4, s5, p, lam, lam_m, eps_v, eff_dmu, eps_min,
+                        eps_pl, rate, rf, kmod, nu)
 
 
 def _lambda_z(params) -> float:

@@ -5,14 +5,14 @@ strength surfaces at r' = 1, psi(p), and q_tr <= psi y: elastic for every Lode a
 point inside the FE batches it is scalar, and it is most of the cost of an elastic K&C point. Here the
 screen runs over the batch's lanes at once (:func:`_screen_lanes`, compiled as a SIMD loop: each table
 lookup and each branch of the surfaces is a chain of selects, so all lanes do the same arithmetic);
-lanes that pass it get the elastic result there, and only the others call :func:`kcc_update` (which
-screens again and returns). The arithmetic of an elastic lane is that of :func:`kcc_update`, operation
-for operation, and a lane passes the screen exactly when :func:`kcc_update`'s screen passes it, so
-results are the same bit for bit.
+lanes that pass it get the elastic result there, and only the others call
+:func:`fecrk.materials.kcc.kcc_return` (kcc_update after its screen) with what the screen computed. The
+arithmetic of a lane is that of :func:`kcc_update`, operation for operation, and a lane passes the screen
+exactly when :func:`kcc_update`'s screen passes it, so results are the same bit for bit.
 
 The batch works in its own region of the FE scratch, :data:`KCC_ROWS` rows of :data:`LANES` doubles per
 lane: the stress (in/out), the strain increment, the cell length, the failed flag, the modulus (out), the
-history values the screen needs and the elastic flag. The FE loop copies its rows in and out
+history values the screen needs, the elastic flag and the screen's values that the return needs. The FE loop copies its rows in and out
 (:mod:`fecrk.elements.hex_fe`, ``materials_batch``). The SIMD loop gets the parameters as a tuple (values,
 not memory: loads from an array it also stores to would be "unsafe dependent memory operations" to LLVM's
 vectoriser) and every table lookup unrolled by hand with constant indices (an inner loop, or a tuple
@@ -31,7 +31,7 @@ from fecrk.materials import kcc_params as kp
 from fecrk.materials.kcc import (H_DELTA, H_DIF, H_EPS_P, H_EPS_V, H_EPS_V_MIN, H_EPS_V_PL, H_LAMBDA, H_RATE,
                                  N_DAMAGE, N_EOS, N_PARAMS, P_A0, P_A0Y, P_A1, P_A1F, P_A1Y, P_A2, P_A2F,
                                  P_A2Y, P_ALPHA, P_EOS_EPS, P_EOS_K, P_EOS_P, P_ETA, P_FC, P_FT, P_FYC, P_LAM,
-                                 P_LAMBDA_M, P_NU, P_PSI_1, P_PSI_B, P_RATE_ON, kcc_update)
+                                 P_LAMBDA_M, P_NU, P_PSI_1, P_PSI_B, P_RATE_ON, kcc_return)
 
 # _eos_lanes and _eta_lanes unroll the tables by hand
 assert N_EOS == 10 and N_DAMAGE == 13, "kcc_batch unrolls 10-point EOS and 13-point damage tables"
@@ -39,17 +39,27 @@ assert N_EOS == 10 and N_DAMAGE == 13, "kcc_batch unrolls 10-point EOS and 13-po
 #: lanes of a batch (the FE batch size, checked by hex_fe)
 LANES = 8
 KB_S = 0                     # 6 rows: stress (rotated, in; updated, out)
-KB_E = KB_S + 6              # 6 rows: strain increment
+KB_E = KB_S + 6              # 6 rows: strain increment (in); the trial deviator (Pa, out of the screen)
 KB_LEN = KB_E + 6            # cell length (m)
 KB_KFAIL = KB_LEN + 1        # non-zero: the point failed in the kinematics, skip it
 KB_MOD = KB_KFAIL + 1        # P-wave modulus (out)
-KB_EPS_V = KB_MOD + 1        # history eps_v (in), the new eps_v of an elastic lane (out)
+KB_EPS_V = KB_MOD + 1        # history eps_v (in), the new eps_v (out of the screen)
 KB_EPS_PL = KB_EPS_V + 1     # history plastic volume strain (in)
-KB_EPS_MIN = KB_EPS_PL + 1   # history eps_v_min (in), the new one of an elastic lane (out)
+KB_EPS_MIN = KB_EPS_PL + 1   # history eps_v_min (in), the trial EOS's eps_v_min (out of the screen)
 KB_LAM = KB_EPS_MIN + 1      # history lambda (in)
 KB_ELASTIC = KB_LAM + 1      # 1.0 when the lane passed the elastic screen (out)
+# what the screen computed, for kcc_return of the lanes that did not pass it (out of the screen)
+KB_P_TR = KB_ELASTIC + 1     # trial pressure (Pa)
+KB_KMOD = KB_P_TR + 1        # unloading bulk modulus (Pa)
+KB_J2 = KB_KMOD + 1          # J2 of the trial deviator (Pa^2)
+KB_Q_TR = KB_J2 + 1          # sqrt(3 J2) (Pa)
+KB_ETA = KB_Q_TR + 1         # eta(lambda) (-)
+KB_PSI = KB_ETA + 1          # psi(p_tr) (-)
+KB_YM = KB_PSI + 1           # maximum, yield and residual surfaces at r' = 1 (Pa)
+KB_YY = KB_YM + 1
+KB_YR = KB_YY + 1
 #: rows of the batch's scratch region
-KCC_ROWS = KB_ELASTIC + 1
+KCC_ROWS = KB_YR + 1
 
 
 @numba.njit(cache=True, inline="always")
@@ -261,8 +271,8 @@ def _surfaces_lanes(prm, ps, psi):
 @simd_batch
 def _screen_lanes(kw, nb, prm):
     """SIMD: the elastic screen of :func:`fecrk.materials.kcc.kcc_update` (rate effects off: rf = 1) in every
-    lane; a lane that passes gets the elastic stress, modulus, eps_v and eps_v_min, the others keep
-    their inputs."""
+    lane; a lane that passes gets the elastic stress and modulus, the others keep them. Every lane gets the
+    screen's values (new eps_v and eps_v_min, trial deviator in the KB_E rows, KB_P_TR ... KB_YR)."""
     nu = prm[P_NU]
     ft = prm[P_FT]
     lam_m = prm[P_LAMBDA_M]
@@ -317,9 +327,24 @@ def _screen_lanes(kw, nb, prm):
         _set(kw, KB_S + 4, c, s4 if elastic else r4)
         _set(kw, KB_S + 5, c, s5 if elastic else r5)
         _set(kw, KB_MOD, c, kmod + 4.0 * g / 3.0 if elastic else mod_old)
-        _set(kw, KB_EPS_V, c, eps_v if elastic else eps_v_old)
-        _set(kw, KB_EPS_MIN, c, eps_min if elastic else eps_min_old)
+        _set(kw, KB_EPS_V, c, eps_v)
+        _set(kw, KB_EPS_MIN, c, eps_min)
         _set(kw, KB_ELASTIC, c, 1.0 if elastic else 0.0)
+        _set(kw, KB_E, c, s0)
+        _set(kw, KB_E + 1, c, s1)
+        _set(kw, KB_E + 2, c, s2)
+        _set(kw, KB_E + 3, c, s3)
+        _set(kw, KB_E + 4, c, s4)
+        _set(kw, KB_E + 5, c, s5)
+        _set(kw, KB_P_TR, c, p_tr)
+        _set(kw, KB_KMOD, c, kmod)
+        _set(kw, KB_J2, c, j2)
+        _set(kw, KB_Q_TR, c, q_tr)
+        _set(kw, KB_ETA, c, eta0)
+        _set(kw, KB_PSI, c, psi)
+        _set(kw, KB_YM, c, ym)
+        _set(kw, KB_YY, c, yy)
+        _set(kw, KB_YR, c, yr)
 
 
 @numba.njit(cache=True)
@@ -336,7 +361,7 @@ def batch_ready(points, k0, nb, point_part, kinds, params, kind_kcc):
 
 @numba.njit(cache=True)
 def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
-    """K&C update of the batch's lanes: the elastic screen in SIMD, :func:`kcc_update` for the others.
+    """K&C update of the batch's lanes: the elastic screen in SIMD, :func:`kcc_return` for the others.
 
     Args:
         kw: the batch's region (:data:`KCC_ROWS` x :data:`LANES` doubles) with the lane rows KB_S, KB_E,
@@ -344,8 +369,8 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
             the P-wave modulus (Pa) of every lane not failed.
         nb: lanes in use; params: the part's K&C parameters (rate effects off, see :func:`batch_ready`);
         history: (points, N_HISTORY+) history of all points, updated in place for the batch's points;
-        points, k0: the batch is points[k0:k0+nb]; dt: time step (s);
-        sbuf, dbuf: 6 doubles each, the stress and strain increment handed to :func:`kcc_update`.
+        points, k0: the batch is points[k0:k0+nb]; dt: time step (s; unused: no rate effects in a batch);
+        sbuf: 6 doubles, the stress handed to :func:`kcc_return`; dbuf: unused (6 doubles).
     """
     for c in range(nb):
         p = points[k0 + c]
@@ -371,8 +396,13 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
         else:
             for i in range(6):
                 sbuf[i] = _get(kw, KB_S + i, c)
-                dbuf[i] = _get(kw, KB_E + i, c)
-            modulus = kcc_update(params, sbuf, history[p], dbuf, dt, _get(kw, KB_LEN, c))
+            # rf = 1 and rate 0 (no rate effects in a batch)
+            modulus = kcc_return(params, sbuf, history[p], _get(kw, KB_LEN, c), _get(kw, KB_EPS_V, c),
+                                 _get(kw, KB_EPS_MIN, c), _get(kw, KB_P_TR, c), _get(kw, KB_KMOD, c),
+                                 _get(kw, KB_E, c), _get(kw, KB_E + 1, c), _get(kw, KB_E + 2, c),
+                                 _get(kw, KB_E + 3, c), _get(kw, KB_E + 4, c), _get(kw, KB_E + 5, c),
+                                 _get(kw, KB_J2, c), _get(kw, KB_Q_TR, c), 0.0, 1.0, _get(kw, KB_ETA, c),
+                                 _get(kw, KB_PSI, c), _get(kw, KB_YM, c), _get(kw, KB_YY, c), _get(kw, KB_YR, c))
             for i in range(6):
                 _set(kw, KB_S + i, c, sbuf[i])
             _set(kw, KB_MOD, c, modulus)
