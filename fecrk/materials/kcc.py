@@ -144,7 +144,27 @@ P_G0C_PRE = P_G0_PRE + 1             # pre-peak plastic work of uniaxial compres
 P_DIFC_RATE_MAX = P_G0C_PRE + 1      # strain rate beyond which the compressive DIF is held (1/s)
 P_DIFT_RATE_MAX = P_DIFC_RATE_MAX + 1  # strain rate beyond which the tensile DIF is held (1/s)
 P_P_FADE = P_DIFT_RATE_MAX + 1       # pressure (scaled by the DIF) where the compressive band has faded to the raw rate (Pa)
-N_PARAMS = P_P_FADE + 1
+# derived constants: the values the kernels computed from the parameters above on every call (the same
+# operations, done once in KCCConcrete._build, so that results do not change by a bit)
+P_FC_3 = P_P_FADE + 1                # f'c / 3 (Pa)
+P_FYC_3 = P_FC_3 + 1                 # fyc / 3 (Pa)
+P_PSI_PB = P_FYC_3 + 1               # psi node at the equal-biaxial pressure 2 alpha f'c / 3 (Pa)
+P_PSI_P3 = P_PSI_PB + 1              # psi node 3 f'c (Pa)
+P_PSI_P4 = P_PSI_P3 + 1              # psi node 8.45 f'c, where psi reaches 1 (Pa)
+P_PSI_D1 = P_PSI_P4 + 1              # psi rise over the four segments (-): psi_1 - 0.5, ...
+P_PSI_D2 = P_PSI_D1 + 1
+P_PSI_D3 = P_PSI_D2 + 1
+P_PSI_D4 = P_PSI_D3 + 1
+P_PSI_W2 = P_PSI_D4 + 1              # widths of segments 2-4 (Pa): pb - f'c/3, ...
+P_PSI_W3 = P_PSI_W2 + 1
+P_PSI_W4 = P_PSI_W3 + 1
+P_PSI_S1 = P_PSI_W4 + 1              # slopes d psi/dp of the four segments (1/Pa)
+P_PSI_S2 = P_PSI_S1 + 1
+P_PSI_S3 = P_PSI_S2 + 1
+P_PSI_S4 = P_PSI_S3 + 1
+P_YIELD_LIN = P_PSI_S4 + 1           # 1 - 1.35 ft / fyc (-), the low-pressure yield branch
+P_FADE_W = P_YIELD_LIN + 1           # P_P_FADE - f'c / 3 (Pa), width of the compressive band's fade
+N_PARAMS = P_FADE_W + 1
 
 N_DAMAGE = kp.N_DAMAGE
 N_EOS = kp.N_EOS
@@ -311,10 +331,22 @@ def _max_abs_principal_unscaled(d0, d1, d2, d3, d4, d5):
 
 
 @numba.njit(cache=True)
+def _lode_angle_cos(s0, s1, s2, s3, s4, s5, j2, p, ft):
+    """cos(theta) of a deviator (Voigt order, J2 = j2), theta = 0 on the tensile meridian:
+    cos(3 theta) = (3 sqrt3 / 2) J3 / J2^1.5; 0.5 (the compressive meridian) for a deviator that vanishes
+    against the pressure p and the tensile strength ft."""
+    if not j2 > 1e-30 * (p * p + ft * ft):
+        return 0.5
+    j3 = (s0 * (s1 * s2 - s4 * s4) - s3 * (s3 * s2 - s4 * s5) + s5 * (s3 * s4 - s1 * s5))
+    c3 = _SQRT27_2 * j3 / (j2 * math.sqrt(j2))
+    c3 = min(1.0, max(-1.0, c3))
+    return math.cos(math.acos(c3) / 3.0)
+
+
+@numba.njit(cache=True)
 def _max_surface(params, ps, psi):
-    fc = params[P_FC]
     ft = params[P_FT]
-    if ps >= fc / 3.0:
+    if ps >= params[P_FC_3]:
         return params[P_A0] + ps / (params[P_A1] + params[P_A2] * ps)
     if ps >= 0.0:
         return 1.5 * (ps + ft) / psi
@@ -324,11 +356,10 @@ def _max_surface(params, ps, psi):
 @numba.njit(cache=True)
 def _yield_surface(params, ps):
     ft = params[P_FT]
-    fyc = params[P_FYC]
-    if ps >= fyc / 3.0:
+    if ps >= params[P_FYC_3]:
         return params[P_A0Y] + ps / (params[P_A1Y] + params[P_A2Y] * ps)
     if ps >= 0.0:
-        return 1.35 * ft + 3.0 * ps * (1.0 - 1.35 * ft / fyc)
+        return 1.35 * ft + 3.0 * ps * params[P_YIELD_LIN]
     return max(0.0, 1.35 * (ps + ft))
 
 
@@ -342,21 +373,19 @@ def _residual_surface(params, ps):
 @numba.njit(cache=True)
 def _psi(params, ps):
     """Release III tensile-to-compressive meridian ratio psi(p), piecewise linear in p."""
-    fc = params[P_FC]
     if ps <= 0.0:
         return 0.5
-    p1 = fc / 3.0
+    p1 = params[P_FC_3]
     if ps <= p1:
-        return 0.5 + (params[P_PSI_1] - 0.5) * ps / p1
-    pb = 2.0 * params[P_ALPHA] * fc / 3.0
+        return 0.5 + params[P_PSI_D1] * ps / p1
+    pb = params[P_PSI_PB]
     if ps <= pb:
-        return params[P_PSI_1] + (params[P_PSI_B] - params[P_PSI_1]) * (ps - p1) / (pb - p1)
-    p3 = 3.0 * fc
+        return params[P_PSI_1] + params[P_PSI_D2] * (ps - p1) / params[P_PSI_W2]
+    p3 = params[P_PSI_P3]
     if ps <= p3:
-        return params[P_PSI_B] + (kp.PSI_AT_3FC - params[P_PSI_B]) * (ps - pb) / (p3 - pb)
-    p4 = kp.PSI_ONE_AT_P_PER_FC * fc
-    if ps < p4:
-        return kp.PSI_AT_3FC + (1.0 - kp.PSI_AT_3FC) * (ps - p3) / (p4 - p3)
+        return params[P_PSI_B] + params[P_PSI_D3] * (ps - pb) / params[P_PSI_W3]
+    if ps < params[P_PSI_P4]:
+        return kp.PSI_AT_3FC + params[P_PSI_D4] * (ps - p3) / params[P_PSI_W4]
     return 1.0
 
 
@@ -425,21 +454,16 @@ def _failure(params, p, lam, cos_t, rf):
 @numba.njit(cache=True)
 def _psi_slope(params, ps):
     """d psi/d p of :func:`_psi` (the slope of the segment holding ps)."""
-    fc = params[P_FC]
     if ps <= 0.0:
         return 0.0
-    p1 = fc / 3.0
-    if ps <= p1:
-        return (params[P_PSI_1] - 0.5) / p1
-    pb = 2.0 * params[P_ALPHA] * fc / 3.0
-    if ps <= pb:
-        return (params[P_PSI_B] - params[P_PSI_1]) / (pb - p1)
-    p3 = 3.0 * fc
-    if ps <= p3:
-        return (kp.PSI_AT_3FC - params[P_PSI_B]) / (p3 - pb)
-    p4 = kp.PSI_ONE_AT_P_PER_FC * fc
-    if ps < p4:
-        return (1.0 - kp.PSI_AT_3FC) / (p4 - p3)
+    if ps <= params[P_FC_3]:
+        return params[P_PSI_S1]
+    if ps <= params[P_PSI_PB]:
+        return params[P_PSI_S2]
+    if ps <= params[P_PSI_P3]:
+        return params[P_PSI_S3]
+    if ps < params[P_PSI_P4]:
+        return params[P_PSI_S4]
     return 0.0
 
 
@@ -465,29 +489,28 @@ def _willam_warnke_slope(cos_t, psi):
 
 
 @numba.njit(cache=True)
-def _failure_slope_at(params, ps, psi, eta, hardening, cos_t, b_value):
+def _failure_slope_at(params, ps, psi, eta, hardening, cos_t, b_value, wr):
     """dy/dp of the failure surface at fixed lambda, Lode angle and DIF (analytic).
 
-    Args: the scaled pressure ps = p/rf, psi(ps), eta(lambda), lambda < lambda_m, cos(theta), and
-    b_value = y/(r' rf), the Lode-free unscaled surface at ps. At the surfaces' kinks the slope is the
-    one on the side the branches assign ps to.
+    Args: the scaled pressure ps = p/rf, psi(ps), eta(lambda), lambda < lambda_m, cos(theta),
+    b_value = y/(r' rf), the Lode-free unscaled surface at ps, and wr = r'(cos(theta), psi). At the
+    surfaces' kinks the slope is the one on the side the branches assign ps to.
     """
-    fc = params[P_FC]
     ft = params[P_FT]
+    psi_slope = _psi_slope(params, ps)
     # slopes d/dps of the Lode-free maximum, yield and residual surfaces
-    if ps >= fc / 3.0:
+    if ps >= params[P_FC_3]:
         den = params[P_A1] + params[P_A2] * ps
         d_max = params[P_A1] / (den * den)
     elif ps >= 0.0:
-        d_max = 1.5 / psi - 1.5 * (ps + ft) / (psi * psi) * _psi_slope(params, ps)
+        d_max = 1.5 / psi - 1.5 * (ps + ft) / (psi * psi) * psi_slope
     else:
         d_max = 3.0 if ps + ft > 0.0 else 0.0
-    fyc = params[P_FYC]
-    if ps >= fyc / 3.0:
+    if ps >= params[P_FYC_3]:
         den = params[P_A1Y] + params[P_A2Y] * ps
         d_yield = params[P_A1Y] / (den * den)
     elif ps >= 0.0:
-        d_yield = 3.0 * (1.0 - 1.35 * ft / fyc)
+        d_yield = 3.0 * params[P_YIELD_LIN]
     else:
         d_yield = 1.35 if ps + ft > 0.0 else 0.0
     d_res = 0.0
@@ -501,18 +524,19 @@ def _failure_slope_at(params, ps, psi, eta, hardening, cos_t, b_value):
     else:
         d_b = d_res + eta * (d_max - d_res)
     # y = rf r'(psi(ps)) B(ps), ps = p/rf
-    return (_willam_warnke(cos_t, psi) * d_b
-            + _willam_warnke_slope(cos_t, psi) * _psi_slope(params, ps) * b_value)
+    if psi_slope == 0.0:
+        # the second term would be a signed zero (finite factors), and wr d_b >= +0 plus it is wr d_b
+        return wr * d_b
+    return wr * d_b + _willam_warnke_slope(cos_t, psi) * psi_slope * b_value
 
 
 @numba.njit(cache=True)
 def _near_kink(params, ps, width, eta):
     """True if a kink of the surfaces or of psi(p) lies within ``width`` of the scaled pressure ps."""
-    fc = params[P_FC]
     ft = params[P_FT]
-    return (abs(ps) < width or abs(ps - fc / 3.0) < width or abs(ps - params[P_FYC] / 3.0) < width
-            or abs(ps - 2.0 * params[P_ALPHA] * fc / 3.0) < width or abs(ps - 3.0 * fc) < width
-            or abs(ps - kp.PSI_ONE_AT_P_PER_FC * fc) < width or abs(ps + ft) < width
+    return (abs(ps) < width or abs(ps - params[P_FC_3]) < width or abs(ps - params[P_FYC_3]) < width
+            or abs(ps - params[P_PSI_PB]) < width or abs(ps - params[P_PSI_P3]) < width
+            or abs(ps - params[P_PSI_P4]) < width or abs(ps + ft) < width
             or abs(ps + eta * ft) < width)
 
 
@@ -522,8 +546,9 @@ def _failure_slope(params, p, lam, cos_t, rf):
     ym, yy, yr, wr, ps = _surface_set(params, p, cos_t, rf)
     eta = _eta_of_lambda(params, lam)
     hardening = lam < params[P_LAMBDA_M]
-    return _failure_slope_at(params, ps, _psi(params, ps), eta, hardening, cos_t,
-                             _y_of_eta(params, eta, hardening, ym, yy, yr, wr, ps) / wr)
+    psi = _psi(params, ps)
+    return _failure_slope_at(params, ps, psi, eta, hardening, cos_t,
+                             _y_of_eta(params, eta, hardening, ym, yy, yr, wr, ps) / wr, _willam_warnke(cos_t, psi))
 
 
 @numba.njit(cache=True)
@@ -767,10 +792,10 @@ def _confined_fade(params, ps, soft_c):
     linearly back to 1 (the raw rate) at P_P_FADE. Why: a band calibrated on the uuc path slows the
     already slow confined softening of Release III (rate (1 + p/ft)^-b1) so much that a confined
     cube hardens instead of softening (kcc_params, "compression")."""
-    p_u = params[P_FC] / 3.0
+    p_u = params[P_FC_3]
     if ps <= p_u or soft_c >= 1.0:
         return soft_c
-    w = (ps - p_u) / (params[P_P_FADE] - p_u)
+    w = (ps - p_u) / params[P_FADE_W]
     if w >= 1.0:
         return 1.0
     return soft_c + (1.0 - soft_c) * w
@@ -862,13 +887,30 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
         if q_tr <= r_min * y1:
             return _store_state(stress, history, 1.0, s0, s1, s2, s3, s4, s5, p_tr, lam, lam_m, eps_v, 0.0,
                                 eps_min, history[H_EPS_V_PL], rate, rf, kmod, nu)
+    cos_t = 0.5
+    wr1 = 1.0
+    dy_dp = 0.0
+    if p_tr >= p_cut:
+        cos_t, wr1, dy_dp = _return_setup(params, s0, s1, s2, s3, s4, s5, j2, p_tr, rf, eta0, lam < lam_m, psi,
+                                          ym1, yy1, yr1)
     return kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod, s0, s1, s2, s3, s4, s5,
-                      j2, q_tr, rate, rf, eta0, psi, ym1, yy1, yr1)
+                      q_tr, rate, rf, eta0, psi, ym1, yy1, yr1, cos_t, wr1, dy_dp)
 
 
 @numba.njit(cache=True)
-def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod, s0, s1, s2, s3, s4, s5, j2, q_tr,
-               rate, rf, eta0, psi, ym1, yy1, yr1):
+def _return_setup(params, s0, s1, s2, s3, s4, s5, j2, p_tr, rf, eta0, hardening, psi, ym1, yy1, yr1):
+    """(cos_t, wr1, dy_dp) for :func:`kcc_return` (inside the tensile pressure cut-off): cos(theta) of the
+    trial deviator, r'(theta, psi) and the analytic dy/dp of the failure surface at the trial state."""
+    ps = p_tr / rf
+    y1 = _y_of_eta(params, eta0, hardening, ym1, yy1, yr1, rf, ps)
+    cos_t = _lode_angle_cos(s0, s1, s2, s3, s4, s5, j2, p_tr, params[P_FT])
+    wr1 = _willam_warnke(cos_t, psi)
+    return cos_t, wr1, _failure_slope_at(params, ps, psi, eta0, hardening, cos_t, y1 / rf, wr1)
+
+
+@numba.njit(cache=True)
+def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod, s0, s1, s2, s3, s4, s5, q_tr,
+               rate, rf, eta0, psi, ym1, yy1, yr1, cos_t, wr1, dy_dp_smooth):
     """The part of :func:`kcc_update` after its elastic screen, for a point that did not pass it.
 
     Takes what the screen computed (so that a caller that screens a batch of points at once, e.g.
@@ -883,12 +925,14 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
         eps_v: the new volumetric strain history + tr(deps) (-).
         eps_min, p_tr, kmod: the trial EOS state at eps_v minus the plastic volume strain: most compacted
             strain (-), pressure (Pa), unloading bulk modulus (Pa).
-        s0 ... s5: the trial deviator (Pa), Voigt order; j2 (Pa^2) its second invariant, q_tr =
-            sqrt(3 j2) (Pa).
+        s0 ... s5: the trial deviator (Pa), Voigt order; q_tr = sqrt(3 J2) (Pa).
         rate, rf: strain rate (1/s) and DIF (-) (0 and 1 with rate effects off).
         eta0: eta(lambda) of the history's lambda (-).
         psi, ym1, yy1, yr1: psi(p_tr / rf) and rf dsigma_i(p_tr / rf) of the maximum, yield and residual
-            surfaces (Pa), the screen's values; ignored (any value) beyond the tensile pressure cut-off.
+            surfaces (Pa), the screen's values;
+        cos_t, wr1, dy_dp_smooth: cos(theta) of the trial deviator, r'(theta, psi) and the analytic dy/dp
+            at the trial state (:func:`_return_setup`); psi ... dy_dp_smooth are ignored (any value) beyond
+            the tensile pressure cut-off.
 
     Returns:
         K + 4G/3 (Pa) with the current unloading bulk modulus.
@@ -929,15 +973,7 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
         p, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min)
     else:
         y1 = _y_of_eta(params, eta0, lam < lam_m, ym1, yy1, yr1, rf, ps)
-        # Lode angle: cos(3 theta) = (3 sqrt3 / 2) J3 / J2^1.5, theta = 0 on the tensile meridian
-        cos_t = 0.5                        # compressive meridian for a vanishing deviator
-        if j2 > 1e-30 * (p_tr * p_tr + params[P_FT] * params[P_FT]):
-            j3 = (s0 * (s1 * s2 - s4 * s4) - s3 * (s3 * s2 - s4 * s5) + s5 * (s3 * s4 - s1 * s5))
-            c3 = _SQRT27_2 * j3 / (j2 * math.sqrt(j2))
-            c3 = min(1.0, max(-1.0, c3))
-            cos_t = math.cos(math.acos(c3) / 3.0)
         # y1 (from the screen) is the surface at r' = 1; every surface is linear in r'
-        wr1 = _willam_warnke(cos_t, psi)
         f0 = q_tr - wr1 * y1
         if f0 > 0.0:
             dil = 0.0
@@ -952,7 +988,7 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
                     dy_dp = (_failure(params, p_tr + hp, lam, cos_t, rf)
                              - _failure(params, p_tr - hp, lam, cos_t, rf)) / (2.0 * hp)
                 else:
-                    dy_dp = _failure_slope_at(params, ps, psi, eta0, lam < lam_m, cos_t, y1 / rf)
+                    dy_dp = dy_dp_smooth
                 if dy_dp > 0.0:
                     dil = params[P_OMEGA] * dy_dp
                     # the dilatant volume raises p: dp/ddmu = K dil, on the loading curve if at eps_min
@@ -1004,6 +1040,38 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
 
     return _store_state(stress, history, scale, s0, s1, s2, s3, s4, s5, p, lam, lam_m, eps_v, eff_dmu, eps_min,
                         eps_pl, rate, rf, kmod, nu)
+
+
+def _derived_constants(prm: np.ndarray) -> None:
+    """Fill P_FC_3 ... P_FADE_W from the other parameters, by the operations the kernels used to do on every
+    call (Python floats round as the kernels do: the values are the same to the bit)."""
+    fc = float(prm[P_FC])
+    fyc = float(prm[P_FYC])
+    ft = float(prm[P_FT])
+    psi_1 = float(prm[P_PSI_1])
+    psi_b = float(prm[P_PSI_B])
+    p1 = fc / 3.0
+    pb = 2.0 * float(prm[P_ALPHA]) * fc / 3.0
+    p3 = 3.0 * fc
+    p4 = kp.PSI_ONE_AT_P_PER_FC * fc
+    prm[P_FC_3] = p1
+    prm[P_FYC_3] = fyc / 3.0
+    prm[P_PSI_PB] = pb
+    prm[P_PSI_P3] = p3
+    prm[P_PSI_P4] = p4
+    prm[P_PSI_D1] = psi_1 - 0.5
+    prm[P_PSI_D2] = psi_b - psi_1
+    prm[P_PSI_D3] = kp.PSI_AT_3FC - psi_b
+    prm[P_PSI_D4] = 1.0 - kp.PSI_AT_3FC
+    prm[P_PSI_W2] = pb - p1
+    prm[P_PSI_W3] = p3 - pb
+    prm[P_PSI_W4] = p4 - p3
+    prm[P_PSI_S1] = (psi_1 - 0.5) / p1
+    prm[P_PSI_S2] = (psi_b - psi_1) / (pb - p1)
+    prm[P_PSI_S3] = (kp.PSI_AT_3FC - psi_b) / (p3 - pb)
+    prm[P_PSI_S4] = (1.0 - kp.PSI_AT_3FC) / (p4 - p3)
+    prm[P_YIELD_LIN] = 1.0 - 1.35 * ft / fyc
+    prm[P_FADE_W] = float(prm[P_P_FADE]) - p1
 
 
 def _lambda_z(params) -> float:
@@ -1302,6 +1370,7 @@ class KCCConcrete(Material):
         prm[P_EOS_EPS:P_EOS_EPS + N_EOS] = v["eos_strain"]
         prm[P_EOS_P:P_EOS_P + N_EOS] = v["eos_pressure"]
         prm[P_EOS_K:P_EOS_K + N_EOS] = v["eos_bulk_unload"]
+        _derived_constants(prm)
         prm[P_LAMBDA_Z] = _lambda_z(prm)
         (prm[P_G0_PRE], prm[P_G0]), (prm[P_G0C_PRE], prm[P_G0C]) = _plastic_works(prm)
         return prm

@@ -31,7 +31,9 @@ from fecrk.materials import kcc_params as kp
 from fecrk.materials.kcc import (H_DELTA, H_DIF, H_EPS_P, H_EPS_V, H_EPS_V_MIN, H_EPS_V_PL, H_LAMBDA, H_RATE,
                                  N_DAMAGE, N_EOS, N_PARAMS, P_A0, P_A0Y, P_A1, P_A1F, P_A1Y, P_A2, P_A2F,
                                  P_A2Y, P_ALPHA, P_EOS_EPS, P_EOS_K, P_EOS_P, P_ETA, P_FC, P_FT, P_FYC, P_LAM,
-                                 P_LAMBDA_M, P_NU, P_PSI_1, P_PSI_B, P_RATE_ON, kcc_return)
+                                 P_FC_3, P_FYC_3, P_LAMBDA_M, P_NU, P_PSI_1, P_PSI_B, P_PSI_P3, P_PSI_P4, P_PSI_PB, P_PSI_S1,
+                                 P_PSI_S2, P_PSI_S3, P_PSI_S4, P_RATE_ON, P_YIELD_LIN, _lode_angle_cos, _return_setup,
+                                 kcc_return)
 
 # _eos_lanes and _eta_lanes unroll the tables by hand
 assert N_EOS == 10 and N_DAMAGE == 13, "kcc_batch unrolls 10-point EOS and 13-point damage tables"
@@ -58,8 +60,11 @@ KB_PSI = KB_ETA + 1          # psi(p_tr) (-)
 KB_YM = KB_PSI + 1           # maximum, yield and residual surfaces at r' = 1 (Pa)
 KB_YY = KB_YM + 1
 KB_YR = KB_YY + 1
+KB_COS = KB_YR + 1           # cos(theta) of the trial deviator (-), in of _setup_lanes
+KB_WR = KB_COS + 1           # r'(theta, psi) (-), out of _setup_lanes
+KB_DYDP = KB_WR + 1          # analytic dy/dp at the trial state (-), out of _setup_lanes
 #: rows of the batch's scratch region
-KCC_ROWS = KB_YR + 1
+KCC_ROWS = KB_DYDP + 1
 
 
 @numba.njit(cache=True, inline="always")
@@ -347,6 +352,95 @@ def _screen_lanes(kw, nb, prm):
         _set(kw, KB_YR, c, yr)
 
 
+@numba.njit(cache=True, inline="always")
+def _willam_warnke_lanes(cos_t, psi):
+    """:func:`fecrk.materials.kcc._willam_warnke` by selects (same arithmetic)."""
+    c2 = cos_t * cos_t
+    a = 1.0 - psi * psi
+    disc = 4.0 * a * c2 + 5.0 * psi * psi - 4.0 * psi
+    disc = 0.0 if disc < 0.0 else disc
+    num = 2.0 * a * cos_t + (2.0 * psi - 1.0) * math.sqrt(disc)
+    q = 1.0 - 2.0 * psi
+    den = 4.0 * a * c2 + q * q
+    return 1.0 if psi >= 1.0 else num / den
+
+
+@numba.njit(cache=True, inline="always")
+def _psi_slope_lanes(prm, ps):
+    """:func:`fecrk.materials.kcc._psi_slope` by selects (same values)."""
+    out = prm[P_PSI_S4] if ps < prm[P_PSI_P4] else 0.0
+    out = prm[P_PSI_S3] if ps <= prm[P_PSI_P3] else out
+    out = prm[P_PSI_S2] if ps <= prm[P_PSI_PB] else out
+    out = prm[P_PSI_S1] if ps <= prm[P_FC_3] else out
+    return 0.0 if ps <= 0.0 else out
+
+
+@numba.njit(cache=True, inline="always")
+def _willam_warnke_slope_lanes(cos_t, psi):
+    """:func:`fecrk.materials.kcc._willam_warnke_slope` by selects (same arithmetic)."""
+    c2 = cos_t * cos_t
+    a = 1.0 - psi * psi
+    da = -2.0 * psi
+    disc = 4.0 * a * c2 + 5.0 * psi * psi - 4.0 * psi
+    positive = disc > 0.0
+    root = math.sqrt(disc) if positive else 0.0
+    droot = (4.0 * c2 * da + 10.0 * psi - 4.0) / (2.0 * root) if positive else 0.0
+    num = 2.0 * a * cos_t + (2.0 * psi - 1.0) * root
+    dnum = 2.0 * da * cos_t + 2.0 * root + (2.0 * psi - 1.0) * droot
+    q = 1.0 - 2.0 * psi
+    den = 4.0 * a * c2 + q * q
+    dden = 4.0 * c2 * da - 4.0 * q
+    return 0.0 if psi >= 1.0 else (dnum * den - num * dden) / (den * den)
+
+
+@numba.njit(cache=True, inline="always")
+def _failure_slope_lanes(prm, ps, psi, eta, hardening, cos_t, b_value, wr):
+    """:func:`fecrk.materials.kcc._failure_slope_at` by selects (same arithmetic)."""
+    ft = prm[P_FT]
+    psi_slope = _psi_slope_lanes(prm, ps)
+    den_m = prm[P_A1] + prm[P_A2] * ps
+    m_hi = prm[P_A1] / (den_m * den_m)
+    m_mid = 1.5 / psi - 1.5 * (ps + ft) / (psi * psi) * psi_slope
+    m_lo = 3.0 if ps + ft > 0.0 else 0.0
+    d_max = m_hi if ps >= prm[P_FC_3] else (m_mid if ps >= 0.0 else m_lo)
+    den_y = prm[P_A1Y] + prm[P_A2Y] * ps
+    y_hi = prm[P_A1Y] / (den_y * den_y)
+    y_mid = 3.0 * prm[P_YIELD_LIN]
+    y_lo = 1.35 if ps + ft > 0.0 else 0.0
+    d_yield = y_hi if ps >= prm[P_FYC_3] else (y_mid if ps >= 0.0 else y_lo)
+    den_r = prm[P_A1F] + prm[P_A2F] * ps
+    d_res = prm[P_A1F] / (den_r * den_r) if ps > 0.0 else 0.0
+    d_tension = 3.0 if ps + eta * ft > 0.0 else 0.0
+    d_soft = d_tension if ps < 0.0 else d_res + eta * (d_max - d_res)
+    d_b = d_yield + eta * (d_max - d_yield) if hardening else d_soft
+    smooth = wr * d_b
+    full = wr * d_b + _willam_warnke_slope_lanes(cos_t, psi) * psi_slope * b_value
+    return smooth if psi_slope == 0.0 else full
+
+
+@simd_batch
+def _setup_lanes(kw, nb, prm):
+    """SIMD: the rest of :func:`fecrk.materials.kcc._return_setup` after the Lode angle (in KB_COS): r'(theta,
+    psi) and the analytic dy/dp in every lane, same arithmetic by selects (rf = 1)."""
+    ft = prm[P_FT]
+    lam_m = prm[P_LAMBDA_M]
+    for c in range(nb):
+        p = _get(kw, KB_P_TR, c)
+        cos_t = _get(kw, KB_COS, c)
+        psi = _get(kw, KB_PSI, c)
+        wr = _willam_warnke_lanes(cos_t, psi)
+        # y1 as the screen has it (rf = 1: y1 / rf is y1)
+        eta0 = _get(kw, KB_ETA, c)
+        ym = _get(kw, KB_YM, c)
+        yy = _get(kw, KB_YY, c)
+        yr = _get(kw, KB_YR, c)
+        hardening = _get(kw, KB_LAM, c) < lam_m
+        y_soft = (_pos(3.0 * (p + eta0 * ft)) if p < 0.0 else yr + eta0 * (ym - yr))
+        y1 = yy + eta0 * (ym - yy) if hardening else y_soft
+        _set(kw, KB_WR, c, wr)
+        _set(kw, KB_DYDP, c, _failure_slope_lanes(prm, p, psi, eta0, hardening, cos_t, y1, wr))
+
+
 @numba.njit(cache=True)
 def batch_ready(points, k0, nb, point_part, kinds, params, kind_kcc):
     """True when every point of the batch points[k0:k0+nb] is of one K&C part without rate effects."""
@@ -378,7 +472,23 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
         _set(kw, KB_EPS_PL, c, history[p, H_EPS_V_PL])
         _set(kw, KB_EPS_MIN, c, history[p, H_EPS_V_MIN])
         _set(kw, KB_LAM, c, history[p, H_LAMBDA])
-    _screen_lanes(kw, nb, to_fixed_tuple(params, N_PARAMS))
+    prm = to_fixed_tuple(params, N_PARAMS)
+    _screen_lanes(kw, nb, prm)
+    returns = 0
+    for c in range(nb):
+        if _get(kw, KB_ELASTIC, c) == 0.0 and _get(kw, KB_KFAIL, c) == 0.0:
+            returns += 1
+    if returns > 1:
+        # half of a return's set-up for all lanes at once (one return alone does it itself): the Lode angles
+        # (acos and cos: scalar, but the lanes' chains overlap), then r' and dy/dp in vector lanes
+        for c in range(nb):
+            if _get(kw, KB_ELASTIC, c) != 0.0 or _get(kw, KB_KFAIL, c) != 0.0:
+                _set(kw, KB_COS, c, 0.5)          # unused
+                continue
+            _set(kw, KB_COS, c, _lode_angle_cos(_get(kw, KB_E, c), _get(kw, KB_E + 1, c), _get(kw, KB_E + 2, c),
+                                                _get(kw, KB_E + 3, c), _get(kw, KB_E + 4, c), _get(kw, KB_E + 5, c),
+                                                _get(kw, KB_J2, c), _get(kw, KB_P_TR, c), params[P_FT]))
+        _setup_lanes(kw, nb, prm)
     lam_m = params[P_LAMBDA_M]
     for c in range(nb):
         if _get(kw, KB_KFAIL, c) != 0.0:
@@ -396,13 +506,24 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
         else:
             for i in range(6):
                 sbuf[i] = _get(kw, KB_S + i, c)
+            if returns > 1:
+                cos_t = _get(kw, KB_COS, c)
+                wr1 = _get(kw, KB_WR, c)
+                dy_dp = _get(kw, KB_DYDP, c)
+            else:
+                cos_t, wr1, dy_dp = _return_setup(params, _get(kw, KB_E, c), _get(kw, KB_E + 1, c),
+                                                  _get(kw, KB_E + 2, c), _get(kw, KB_E + 3, c),
+                                                  _get(kw, KB_E + 4, c), _get(kw, KB_E + 5, c), _get(kw, KB_J2, c),
+                                                  _get(kw, KB_P_TR, c), 1.0, _get(kw, KB_ETA, c),
+                                                  history[p, H_LAMBDA] < lam_m, _get(kw, KB_PSI, c),
+                                                  _get(kw, KB_YM, c), _get(kw, KB_YY, c), _get(kw, KB_YR, c))
             # rf = 1 and rate 0 (no rate effects in a batch)
             modulus = kcc_return(params, sbuf, history[p], _get(kw, KB_LEN, c), _get(kw, KB_EPS_V, c),
                                  _get(kw, KB_EPS_MIN, c), _get(kw, KB_P_TR, c), _get(kw, KB_KMOD, c),
                                  _get(kw, KB_E, c), _get(kw, KB_E + 1, c), _get(kw, KB_E + 2, c),
                                  _get(kw, KB_E + 3, c), _get(kw, KB_E + 4, c), _get(kw, KB_E + 5, c),
-                                 _get(kw, KB_J2, c), _get(kw, KB_Q_TR, c), 0.0, 1.0, _get(kw, KB_ETA, c),
-                                 _get(kw, KB_PSI, c), _get(kw, KB_YM, c), _get(kw, KB_YY, c), _get(kw, KB_YR, c))
+                                 _get(kw, KB_Q_TR, c), 0.0, 1.0, _get(kw, KB_ETA, c), _get(kw, KB_PSI, c),
+                                 _get(kw, KB_YM, c), _get(kw, KB_YY, c), _get(kw, KB_YR, c), cos_t, wr1, dy_dp)
             for i in range(6):
                 _set(kw, KB_S + i, c, sbuf[i])
             _set(kw, KB_MOD, c, modulus)
