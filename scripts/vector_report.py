@@ -5,7 +5,7 @@
 
 Compiles (into a throw-away numba cache, so the tree's cache is left alone) the SIMD phases of
 :mod:`fecrk.elements.hex_fe` (``_kinematics``, ``elastic_batch``, ``_forces_batch``; with ``--rk`` those of
-:mod:`fecrk.elements.hex_rk` too, with ``--kcc`` the K&C batch's screen and its row copies) for the types the production loop passes them, and with ``--full`` the production entry ``fe_forces`` itself (through a
+:mod:`fecrk.elements.hex_rk` too, with ``--kcc`` the K&C batch's screen, its return set-up lanes and its row copies) for the types the production loop passes them, and with ``--full`` the production entry ``fe_forces`` itself (through a
 2 x 2 x 2 elastic run; it takes the material dispatch along, so a few minutes). Prints per function the
 numba / llvmlite / LLVM versions, the CPU and features numba targets, and counts of the machine code:
 packed double instructions on ymm (4 lanes) and xmm (2 lanes), scalar double instructions, FMAs,
@@ -71,7 +71,7 @@ def count_ir(ir: str) -> dict:
 
 def _short(symbol: str) -> str:
     m = re.search(r"(_kinematics|elastic_batch|_forces_batch|_fe_range|fe_forces|_gather\w*|materials_batch"
-                  r"|hourglass_forces_batch|_screen_lanes|_kcc_rows_in|_kcc_rows_out|_rows8_kinematics|_rows8_forces|material_update|\w+_update)", symbol)
+                  r"|hourglass_forces_batch|_screen_lanes|_setup_lanes|_kcc_rows_in|_kcc_rows_out|_rows8_kinematics|_rows8_forces|material_update|\w+_update)", symbol)
     return m.group(1) if m else symbol[:40]
 
 
@@ -122,6 +122,7 @@ def main(argv=None) -> int:
         kw = np.zeros(kcc_batch.KCC_ROWS * nb)
         prm = tuple(float(x) for x in KCCConcrete.from_fc(39.9e6).params)     # UniTuple, as the batch passes it
         phases["_screen_lanes"] = (kcc_batch._screen_lanes, (kw, nb, prm))
+        phases["_setup_lanes"] = (kcc_batch._setup_lanes, (kw, nb, prm))
         phases["_kcc_rows_in"] = (hex_fe._kcc_rows_in, (w, nb))
         phases["_kcc_rows_out"] = (hex_fe._kcc_rows_out, (w, nb))
     if args.full:
