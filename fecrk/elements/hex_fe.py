@@ -82,7 +82,8 @@ def point_time_step(vol, area, modulus, rho, tr_d, bulk_quadratic, bulk_linear):
 # RK/coupled family (fecrk.elements.hex_rk) runs its 8-node rows and its hourglass forces through the
 # same scratch and the same SIMD phases.
 
-#: Cells per batch (two AVX2 vectors). Smaller batches keep the scratch (7.5 KB) and the batch's nodes in
+#: Cells per batch (two AVX2 vectors). Smaller batches keep the scratch (7.4 KB of FE rows, 9.5 KB with the
+#: K&C region of the material phase) and the batch's nodes in
 #: L1 between the phases: per cell 142 / 138 / 133 / 124 ns at 64 / 32 / 16 / 8 (one process, alternating;
 #: results are the same bit for bit at any size)
 BATCH = 8
