@@ -41,16 +41,16 @@ assert N_EOS == 10 and N_DAMAGE == 13, "kcc_batch unrolls 10-point EOS and 13-po
 #: lanes of a batch (the FE batch size, checked by hex_fe)
 LANES = 8
 KB_S = 0                     # 6 rows: stress (rotated, in; updated, out)
-KB_E = KB_S + 6              # 6 rows: strain increment (in); the trial deviator (Pa, out of _trial_lanes)
+KB_E = KB_S + 6              # 6 rows: strain increment (in); the trial deviator (Pa, out of the screen)
 KB_LEN = KB_E + 6            # cell length (m)
 KB_KFAIL = KB_LEN + 1        # non-zero: the point failed in the kinematics, skip it
 KB_MOD = KB_KFAIL + 1        # P-wave modulus (out)
-KB_EPS_V = KB_MOD + 1        # history eps_v (in), the new eps_v (out of the screen or of _trial_lanes)
+KB_EPS_V = KB_MOD + 1        # history eps_v (in), the new eps_v (out of the screen)
 KB_EPS_PL = KB_EPS_V + 1     # history plastic volume strain (in)
-KB_EPS_MIN = KB_EPS_PL + 1   # history eps_v_min (in), the trial EOS's eps_v_min (out of the screen or _trial_lanes)
+KB_EPS_MIN = KB_EPS_PL + 1   # history eps_v_min (in), the trial EOS's eps_v_min (out of the screen)
 KB_LAM = KB_EPS_MIN + 1      # history lambda (in)
 KB_ELASTIC = KB_LAM + 1      # 1.0 when the lane passed the elastic screen (out)
-# what the screen computed, for kcc_return of the lanes that did not pass it (out of _trial_lanes)
+# what the screen computed, for kcc_return of the lanes that did not pass it (out of the screen)
 KB_P_TR = KB_ELASTIC + 1     # trial pressure (Pa)
 KB_KMOD = KB_P_TR + 1        # unloading bulk modulus (Pa)
 KB_J2 = KB_KMOD + 1          # J2 of the trial deviator (Pa^2)
@@ -276,8 +276,8 @@ def _surfaces_lanes(prm, ps, psi):
 @simd_batch
 def _screen_lanes(kw, nb, prm):
     """SIMD: the elastic screen of :func:`fecrk.materials.kcc.kcc_update` (rate effects off: rf = 1) in every
-    lane; a lane that passes gets the elastic stress, modulus, eps_v and eps_v_min, the others keep
-    their inputs."""
+    lane; a lane that passes gets the elastic stress and modulus, the others keep them. Every lane gets the
+    screen's values (new eps_v and eps_v_min, trial deviator in the KB_E rows, KB_P_TR ... KB_YR)."""
     nu = prm[P_NU]
     ft = prm[P_FT]
     lam_m = prm[P_LAMBDA_M]
@@ -332,57 +332,9 @@ def _screen_lanes(kw, nb, prm):
         _set(kw, KB_S + 4, c, s4 if elastic else r4)
         _set(kw, KB_S + 5, c, s5 if elastic else r5)
         _set(kw, KB_MOD, c, kmod + 4.0 * g / 3.0 if elastic else mod_old)
-        _set(kw, KB_EPS_V, c, eps_v if elastic else eps_v_old)
-        _set(kw, KB_EPS_MIN, c, eps_min if elastic else eps_min_old)
+        _set(kw, KB_EPS_V, c, eps_v)
+        _set(kw, KB_EPS_MIN, c, eps_min)
         _set(kw, KB_ELASTIC, c, 1.0 if elastic else 0.0)
-
-
-@simd_batch
-def _trial_lanes(kw, nb, prm):
-    """SIMD: the screen's values (:func:`_screen_lanes`, the same arithmetic) that :func:`kcc_return` needs, for
-    the lanes that did not pass the screen (run after it, only when there are such lanes: the elastic lanes'
-    rows are left as the screen wrote them): the new eps_v and eps_v_min, the trial deviator in the KB_E
-    rows, KB_P_TR ... KB_YR."""
-    nu = prm[P_NU]
-    for c in range(nb):
-        d0 = _get(kw, KB_E, c)
-        d1 = _get(kw, KB_E + 1, c)
-        d2 = _get(kw, KB_E + 2, c)
-        d3 = _get(kw, KB_E + 3, c)
-        d4 = _get(kw, KB_E + 4, c)
-        d5 = _get(kw, KB_E + 5, c)
-        r0 = _get(kw, KB_S, c)
-        r1 = _get(kw, KB_S + 1, c)
-        r2 = _get(kw, KB_S + 2, c)
-        r3 = _get(kw, KB_S + 3, c)
-        r4 = _get(kw, KB_S + 4, c)
-        r5 = _get(kw, KB_S + 5, c)
-        eps_v_old = _get(kw, KB_EPS_V, c)
-        eps_min_old = _get(kw, KB_EPS_MIN, c)
-        lam = _get(kw, KB_LAM, c)
-        # kcc_update up to its screen, with rf = 1 (p / 1 and 1 * y are exact)
-        tr = d0 + d1 + d2
-        eps_v = eps_v_old + tr
-        p_tr, kmod, eps_min = _eos_lanes(prm, eps_v - _get(kw, KB_EPS_PL, c), eps_min_old)
-        g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
-        two_g = 2.0 * g
-        p_old = -(r0 + r1 + r2) / 3.0
-        m = tr / 3.0
-        s0 = r0 + p_old + two_g * (d0 - m)
-        s1 = r1 + p_old + two_g * (d1 - m)
-        s2 = r2 + p_old + two_g * (d2 - m)
-        s3 = r3 + two_g * d3
-        s4 = r4 + two_g * d4
-        s5 = r5 + two_g * d5
-        j2 = 0.5 * (s0 * s0 + s1 * s1 + s2 * s2) + s3 * s3 + s4 * s4 + s5 * s5
-        q_tr = math.sqrt(3.0 * j2)
-        eta0 = _eta_lanes(prm, lam)
-        psi = _psi_lanes(prm, p_tr)
-        ym, yy, yr = _surfaces_lanes(prm, p_tr, psi)
-        # the screen's flag: an elastic lane's inputs are its outputs now (its values here are not used)
-        elastic = _get(kw, KB_ELASTIC, c) != 0.0
-        _set(kw, KB_EPS_V, c, eps_v_old if elastic else eps_v)
-        _set(kw, KB_EPS_MIN, c, eps_min_old if elastic else eps_min)
         _set(kw, KB_E, c, s0)
         _set(kw, KB_E + 1, c, s1)
         _set(kw, KB_E + 2, c, s2)
@@ -526,9 +478,6 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
     for c in range(nb):
         if _get(kw, KB_ELASTIC, c) == 0.0 and _get(kw, KB_KFAIL, c) == 0.0:
             returns += 1
-    if returns > 0:
-        # a second pass for the returns' values: an all-elastic batch (the most common) stores only its results
-        _trial_lanes(kw, nb, prm)
     if returns > 1:
         # half of a return's set-up for all lanes at once (one return alone does it itself): the Lode angles
         # (acos and cos: scalar, but the lanes' chains overlap), then r' and dy/dp in vector lanes
