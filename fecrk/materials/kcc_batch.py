@@ -6,13 +6,16 @@ point inside the FE batches it is scalar, and it is most of the cost of an elast
 screen runs over the batch's lanes at once (:func:`_screen_lanes`, compiled as a SIMD loop: each table
 lookup and each branch of the surfaces is a chain of selects, so all lanes do the same arithmetic);
 lanes that pass it get the elastic result there, and only the others call
-:func:`fecrk.materials.kcc.kcc_return` (kcc_update after its screen) with what the screen computed. The
+:func:`fecrk.materials.kcc.kcc_return` (kcc_update after its screen) with what the screen computed; when
+two or more lanes return, their r'(theta, psi) and analytic dy/dp come from vector lanes too
+(:func:`_setup_lanes`; the Lode angles before it, lane after lane: acos and cos do not vectorise). The
 arithmetic of a lane is that of :func:`kcc_update`, operation for operation, and a lane passes the screen
 exactly when :func:`kcc_update`'s screen passes it, so results are the same bit for bit.
 
 The batch works in its own region of the FE scratch, :data:`KCC_ROWS` rows of :data:`LANES` doubles per
 lane: the stress (in/out), the strain increment, the cell length, the failed flag, the modulus (out), the
-history values the screen needs, the elastic flag and the screen's values that the return needs. The FE loop copies its rows in and out
+history values the screen needs, the elastic flag and the values the returns need. The FE loop copies its
+rows in and out
 (:mod:`fecrk.elements.hex_fe`, ``materials_batch``). The SIMD loop gets the parameters as a tuple (values,
 not memory: loads from an array it also stores to would be "unsafe dependent memory operations" to LLVM's
 vectoriser) and every table lookup unrolled by hand with constant indices (an inner loop, or a tuple
