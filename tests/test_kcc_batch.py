@@ -93,3 +93,26 @@ def test_batch_ready_needs_one_kcc_part_without_rate_effects(material):
     mixed[7] = 2
     assert not kb.batch_ready(points, 0, 8, mixed, kinds, params, KIND_KCC)
     assert kb.batch_ready(points, 0, 7, mixed, kinds, params, KIND_KCC)
+
+
+def test_batch_update_follows_cracked_points_bit_for_bit(material, states):
+    """Points with open or closed cracks (main's crack closure and re-opening, which kcc_update does before
+    its screen) go to kcc_update: over steps whose volume change flips sign, the batch stays kcc_update's."""
+    stress, history, deps = states
+    rng = np.random.default_rng(3)
+    dt, h = 1e-6, 0.02
+    ref_s, ref_h = stress.copy(), history.copy()
+    out_s, out_h = stress.copy(), history.copy()
+    seen_open = seen_closed = 0
+    for step in range(12):
+        d = deps * rng.uniform(0.1, 1.0, (len(deps), 1))
+        d[:, :3] += (1e-5 if step % 2 else -1e-5) * rng.random((len(deps), 1))
+        seen_open += int(np.sum(ref_h[:, kb.H_CRACK] > 0.0))
+        seen_closed += int(np.sum((ref_h[:, kb.H_CRACK] == 0.0) & (ref_h[:, kb.H_CRACK_MAX] > 0.0)))
+        ref_m = np.array([kcc_update(material.params, ref_s[i], ref_h[i], d[i], dt, h) for i in range(len(d))])
+        out_s, out_h, out_m, _ = _batch_run(material.params, out_s, out_h, d, dt, h)
+        assert np.array_equal(out_s.view(np.int64), ref_s.view(np.int64))
+        assert np.array_equal(out_h.view(np.int64), ref_h.view(np.int64))
+        assert np.array_equal(out_m.view(np.int64), ref_m.view(np.int64))
+    # both kinds of cracked lanes were exercised: open cracks and closed ones that may re-open
+    assert seen_open > 100 and seen_closed > 100

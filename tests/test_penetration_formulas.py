@@ -11,9 +11,11 @@ import pytest
 
 from conftest import ROOT, mpi_env
 
-from fecrk.penetration_formulas import (NDRC_NOSE, ballistic_limit, degen_perforation_thickness,
-                                        forrestal_depth, forrestal_nose_factor, forrestal_s, ndrc_depth,
-                                        recht_ipson)
+from fecrk.io import read_history
+from fecrk.penetration_formulas import (NDRC_NOSE, ballistic_limit, cavity_expansion_depth, cavity_pressure_factor,
+                                        degen_perforation_thickness, forrestal_depth, forrestal_nose_factor,
+                                        forrestal_s, ndrc_depth, recht_ipson)
+from fecrk.run import run_scene
 
 LB, INCH, FT, PSI = 0.45359237, 0.0254, 0.3048, 6894.757
 
@@ -61,6 +63,69 @@ def test_forrestal_closed_form():
     assert forrestal_depth(m, d, psi, rho, fc, v0 * (1 - 1e-9)) == pytest.approx(4 * a, rel=1e-6)
 
 
+def test_cavity_expansion_depth_integrates_the_cavity_force():
+    """Hill's A reduces to his incompressible 2/3 (1 + ln(2E/3Y)) at nu = 1/2, and the closed-form depth is the
+    distance a rigid rod of mass m travels under F = pi a^2 (A Y + N B rho V^2) (integrated here by RK4 in
+    time until it stops)."""
+    E, Y = 30.0e9, 136.0e6
+    assert cavity_pressure_factor(E, 0.5, Y) == pytest.approx(2 / 3 * (1 + math.log(2 * E / (3 * Y))), rel=1e-14)
+    m, d, psi, rho, nu, v0 = 0.478, 0.0305, 3.0, 2300.0, 0.45, 400.0
+    a, nb = d / 2, forrestal_nose_factor(psi) * 1.5
+    ay = cavity_pressure_factor(E, nu, Y) * Y
+
+    def accel(v):
+        return -math.pi * a * a * (ay + nb * rho * v * v) / m
+
+    x, v, dt = 0.0, v0, 1e-8
+    while v > 0.0:
+        k1v, k1x = accel(v), v
+        k2v, k2x = accel(v + 0.5 * dt * k1v), v + 0.5 * dt * k1v
+        k3v, k3x = accel(v + 0.5 * dt * k2v), v + 0.5 * dt * k2v
+        k4v, k4x = accel(v + dt * k3v), v + dt * k3v
+        step_v = dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        if v + step_v <= 0.0:                    # the last fraction of a step: v is linear in t near v = 0
+            x += v * (v / -step_v) * dt / 2
+            break
+        x += dt / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+        v += step_v
+    assert cavity_expansion_depth(m, d, psi, rho, E, nu, Y, v0) == pytest.approx(x, rel=1e-6)
+    assert x == pytest.approx(0.0929, rel=1e-3)
+
+
+@pytest.fixture(scope="module")
+def j2_soft_quick(tmp_path_factory):
+    """The cavity-expansion check on the coarse mesh with Y = 34 MPa (theory: 0.271 m), to 0.3 ms."""
+    demo = load_demo()
+    values = dict(demo.CASE, **demo.QUICK, **demo.J2_CASE, velocity=400.0, target_yield_stress=34.0e6, t_end=0.3e-3)
+    out = tmp_path_factory.mktemp("j2")
+    _, result = run_scene("penetration", values, output_dir=str(out))
+    history = read_history(os.path.join(out, "history.csv"))
+    return result.summary, history, demo
+
+
+def test_j2_target_reports_and_warns_on_the_peak_hourglass_share(j2_soft_quick):
+    """The stiffness-form hourglass energy of the cells under the nose passes the internal energy on the way
+    in and is given back (its end share is small): the summary's peak share, its time and a warning say so,
+    where the end value alone would pass the 10 % rule (docs/penetration.md, "Session 12")."""
+    s, _, _ = j2_soft_quick
+    assert s["status"] == "completed"
+    assert s["hourglass_ratio_peak"] > 1.0 > 0.2 > s["hourglass_ratio"]
+    assert 0.0 < s["hourglass_ratio_peak_time_s"] < 0.3e-3
+    assert any("peaked at" in w for w in s["warnings"]), s["warnings"]
+
+
+@pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 12): 12.8 mm against 271 mm, the rod "
+                   "thrown back at +142 m/s; the one-point cells' hourglass stiffness (elastic, whatever the "
+                   "plastic state) carries the nose in both the FB stiffness and the assumed-strain forms")
+def test_j2_target_depth_within_20_percent_of_cavity_expansion(j2_soft_quick):
+    """An elastic-perfectly plastic target, where theory has no fitted constant: the depth within 20 %."""
+    s, history, demo = j2_soft_quick
+    theory = cavity_expansion_depth(0.478, 0.0305, 3.0, 2300.0, 30.0e9, 0.45, 34.0e6, 400.0)
+    assert theory == pytest.approx(0.271, rel=1e-2)
+    depth, _, _ = demo.simulated_depth(history, demo.CASE["thickness"])
+    assert depth == pytest.approx(theory, rel=0.2)
+
+
 def run_forrestal(tmp_path, *args):
     cmd = [sys.executable, os.path.join(ROOT, "demos", "forrestal.py"), "--out", str(tmp_path / "out"), *args]
     out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=3600,
@@ -101,7 +166,9 @@ def test_forrestal_case_coarse_conserves(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md): the projectile stops 18 mm deep and "
-                   "rebounds at 237 m/s, against Forrestal's 127 mm: no slab cell converts under the nose")
+                   "rebounds at 237 m/s, against Forrestal's 127 mm; an elastic-perfectly plastic target stops it "
+                   "at 19 mm against cavity-expansion theory's 93 mm: the one-point cells' hourglass control "
+                   "carries the nose (peak 1.3 x the internal energy), whatever the material")
 def test_forrestal_depth_within_20_percent(tmp_path):
     """demos/forrestal.py at 400 m/s on its own mesh (10 mm cells, ~13,000 cells; several minutes): the depth
     within 20 % of Forrestal et al. (1994). Covered cheaply by test_forrestal_case_coarse_conserves."""

@@ -44,7 +44,7 @@ def test_hourglass_cube_control_bounds_the_modes(tmp_path):
     solver, result = run_scene("hourglass-cube", {"progress_interval": 0}, output_dir=with_dir)
     s = result.summary
     assert s["status"] == "completed"
-    assert 0 < s["hourglass_to_internal"] < 0.10
+    assert 0 < s["hourglass_ratio"] < 0.10
     h = read_history(os.path.join(with_dir, "history.csv"))
     late = h["time"] > 0.05 * h["time"][-1]
     assert np.max(h["energy_error"][late]) < 0.005       # energy balance within 0.5% with control on
@@ -126,9 +126,13 @@ def test_checkpoint_of_the_old_layout_is_refused_with_one_line(tmp_path):
     info["meta"] = dict(dt_prev=info["meta"]["dt_prev"], energy={"internal": 0.0}, e0=0.0, scene="wave-bar",
                         dt_stable=info["meta"]["dt_stable"])           # what fecrk wrote before
     info_path.write_text(json.dumps(info))
-    with pytest.raises(CheckpointError, match=r"older fecrk \(layout 1; this fecrk reads layout 2\)") as exc:
+    with pytest.raises(CheckpointError, match=r"older fecrk \(layout 1; this fecrk reads layout 3\)") as exc:
         run_scene("wave-bar", values, output_dir=str(tmp_path / "b"), restart=str(tmp_path / "a" / "checkpoint"))
     assert "\n" not in str(exc.value)
+    info["meta"]["layout"] = 2                                         # before the K&C crack opening
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(CheckpointError, match=r"older fecrk \(layout 2; this fecrk reads layout 3\)"):
+        run_scene("wave-bar", values, output_dir=str(tmp_path / "b"), restart=str(tmp_path / "a" / "checkpoint"))
 
 
 @serial
@@ -155,7 +159,7 @@ def test_hourglass_control_of_rk_cells(tmp_path):
     solver, result = run_scene("hourglass-cube", {"progress_interval": 0, "method": "rk"}, output_dir=with_dir)
     s = result.summary
     assert s["status"] == "completed" and s["rk_points"] > 0.5 * s["cells"]
-    assert 0 < s["hourglass_to_internal"] < 0.10
+    assert 0 < s["hourglass_ratio"] < 0.10
     with pytest.raises(SolverFailure, match="corner Jacobian|cell volume|det F"):
         run_scene("hourglass-cube", {"progress_interval": 0, "method": "rk", "hourglass": 0.0},
                   output_dir=without_dir)

@@ -66,7 +66,18 @@ evaluations of y when they stay in the first segment of the table, as the small 
 explicit step nearly always do; otherwise the first root is bracketed by walking the table's nodes
 and refined by Illinois regula falsi (no failure mode: f(0) > 0 and f(q_trial/3G) <= 0 always).
 Beyond the tensile pressure cut-off (p below -r_f ft, or -r_f eta ft when softening) the pressure is
-set to the cut-off by a plastic volume opening and the deviator is removed.
+set to the cut-off by a plastic volume opening and the deviator is removed. That opening is an open
+crack (``crack_opening``): it is part of the plastic volume fed to the EOS, but when the volume comes
+back and the EOS would compress the solid (p > 0) the crack closes first, at zero pressure, and the
+solid is compressed only once it is shut (our choice, as a hydrocode's failed cell closes its voids
+before it carries compression; without it a crack still 4 % open carried 89 MPa, and debris of the
+penetration scene GPa, with negative internal energy). Pulled again, a closed crack re-opens at zero
+pressure, without new damage, up to its widest opening (``crack_opening_max``); only beyond it does the
+solid load to the cut-off and open new crack, which damages (why: a crack's fracture energy is spent once;
+re-opened at the cut-off, every flexural cycle damaged the same crack again; on the default slab-blast
+that was 1.8 % more RK points).
+Between the cut-off and p = 0 a crack at its widest unloads elastically (the solid around it); dilatancy
+is not recovered.
 
 Raw-model property, uuc softening: without the crack band (``regularization = False``), the generic
 damage table (eta = 0 at lambda_z = 5.7e-4), b1 = 1.6 and omega = 0.5 make the unconfined post-peak
@@ -171,16 +182,19 @@ N_EOS = kp.N_EOS
 
 # --- history layout -----------------------------------------------------------------------------------
 HISTORY_NAMES = ("lambda", "delta", "eps_v", "eps_p", "eps_v_min", "eps_v_plastic", "strain_rate",
-                 "dif")
+                 "dif", "crack_opening", "crack_opening_max")
 H_LAMBDA = 0        # damage lambda (-)
 H_DELTA = 1         # normalised damage 2 lambda/(lambda + lambda_m) (-), Eq. 30
 H_EPS_V = 2         # volumetric strain ln(V/V0) (-), tension positive, integrated from tr(deps)
 H_EPS_P = 3         # effective plastic strain, sum of sqrt(2/3 deps_p : deps_p) (-)
 H_EPS_V_MIN = 4     # most compacted EOS strain reached (-), <= 0
-H_EPS_V_PL = 5      # plastic volume strain (-): dilatancy + tensile cut-off opening, tension positive
+H_EPS_V_PL = 5      # plastic volume strain (-): dilatancy + open crack (H_CRACK), tension positive
 H_RATE = 6          # strain rate used for the DIF (1/s)
 H_DIF = 7           # current DIF r_f (-)
-N_HISTORY = 8
+H_CRACK = 8         # open crack volume (-), >= 0: the part of H_EPS_V_PL opened at the tensile cut-off
+                    # and not yet closed again (it closes at zero pressure before the solid compresses)
+H_CRACK_MAX = 9     # widest crack opening so far (-): up to it a closed crack re-opens at zero pressure, undamaged
+N_HISTORY = 10
 
 _SQRT27_2 = 1.5 * math.sqrt(3.0)
 _SQRT3_2 = 0.5 * math.sqrt(3.0)
@@ -594,10 +608,20 @@ def _lambda_of_dmu(lam0, dmu, lam_m, lam_z, c_h, c_s, c_r):
 
 
 @numba.njit(cache=True)
-def _residual(params, dmu, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf):
-    """f(dmu) = q_tr - 3 G dmu - y(p(dmu), lambda(dmu)) with p from the EOS after dilatancy."""
+def _crack_fill(eps_e, crack, eps_zero):
+    """Elastic volume strain once an open crack (volume ``crack`` >= 0) has taken up the compression past
+    ``eps_zero``, the strain of zero pressure: the crack closes before the solid is compressed."""
+    if crack > 0.0 and eps_e < eps_zero:
+        return eps_e + min(crack, eps_zero - eps_e)
+    return eps_e
+
+
+@numba.njit(cache=True)
+def _residual(params, dmu, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero):
+    """f(dmu) = q_tr - 3 G dmu - y(p(dmu), lambda(dmu)) with p from the EOS after dilatancy (which fills an
+    open crack before it compresses the solid)."""
     lam = _lambda_of_dmu(lam0, dmu, params[P_LAMBDA_M], params[P_LAMBDA_Z], rates[0], rates[1], rates[2])
-    p, kmod, em = _eos(params, eps_e - dil * dmu, eps_min)
+    p, kmod, em = _eos(params, _crack_fill(eps_e - dil * dmu, crack, eps_zero), eps_min)
     return q_tr - three_g * dmu - _failure(params, p, lam, cos_t, rf)
 
 
@@ -620,11 +644,12 @@ def _dmu_to_lambda(lam0, lam_k, lam_m, lam_z, c_h, c_s, c_r):
 
 
 @numba.njit(cache=True)
-def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rates, f0, slope0):
+def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rates, f0, slope0, crack, eps_zero):
     """First root dmu of q_tr - 3 G dmu = y(p(dmu), lambda(dmu)) (radial in the deviatoric plane).
 
     The pressure follows the EOS with the dilatant volume ``dil * dmu`` (dil = omega dy/dp at the trial
-    state), so the return is consistent with the flow rule of Eq. 26; lambda grows with dmu at the
+    state; it fills an open crack, ``crack`` with zero pressure at ``eps_zero``, before it compresses the
+    solid), so the return is consistent with the flow rule of Eq. 26; lambda grows with dmu at the
     damage rate of the trial pressure (``rates``: hardening, softening, residual; see _lambda_of_dmu). f is piecewise smooth and
     nearly linear between the eta-table nodes. ``f0`` = f(0) > 0 and ``slope0`` ~ -f'(0) (<= 0: unknown) come from the caller's trial
     state: a Newton step from 0 and secant steps (at most four evaluations) land on the root when they
@@ -660,7 +685,7 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rat
         for _ in range(4):
             if not (a < x < segment_end) or (have_fb and x >= b):
                 break
-            fx = _residual(params, x, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf)
+            fx = _residual(params, x, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero)
             if abs(fx) <= tol:
                 return x, _lambda_of_dmu(lam0, x, lam_m, lam_z, c_h, c_s, c_r)
             if fx > 0.0:
@@ -686,7 +711,7 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rat
                 continue
             if dmu_k >= dmu_max:
                 break
-            fk = _residual(params, dmu_k, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf)
+            fk = _residual(params, dmu_k, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero)
             if fk <= 0.0:
                 b = dmu_k
                 fb = fk
@@ -695,11 +720,11 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rat
             a = dmu_k
             fa = fk
         if not have_fb:
-            fb = _residual(params, b, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf)
+            fb = _residual(params, b, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero)
         # seed: the perfectly plastic estimate a + f(a)/3G tightens a wide bracket in one evaluation
         x1 = a + fa / three_g
         if a < x1 < b:
-            f1 = _residual(params, x1, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf)
+            f1 = _residual(params, x1, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero)
             if f1 > 0.0:
                 a = x1
                 fa = f1
@@ -713,7 +738,7 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rat
             x = b
             break
         x = b - fb * (b - a) / (fb - fa)
-        fx = _residual(params, x, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf)
+        fx = _residual(params, x, q_tr, three_g, lam0, rates, eps_e, eps_min, dil, cos_t, rf, crack, eps_zero)
         if abs(fx) <= tol or (b - a) <= 1e-15 * dmu_max:
             break
         if fx > 0.0:
@@ -803,7 +828,7 @@ def _confined_fade(params, ps, soft_c):
 
 @numba.njit(cache=True)
 def _store_state(stress, history, scale, s0, s1, s2, s3, s4, s5, p, lam, lam_m, eps_v, eff_dmu, eps_min,
-                 eps_pl, rate, rf, kmod, nu):
+                 eps_pl, crack, crack_max, rate, rf, kmod, nu):
     """Write the updated stress (deviator ``scale * s`` minus the pressure p) and history; returns K + 4G/3 (Pa)."""
     stress[0] = scale * s0 - p
     stress[1] = scale * s1 - p
@@ -817,6 +842,8 @@ def _store_state(stress, history, scale, s0, s1, s2, s3, s4, s5, p, lam, lam_m, 
     history[H_EPS_P] += eff_dmu
     history[H_EPS_V_MIN] = eps_min
     history[H_EPS_V_PL] = eps_pl
+    history[H_CRACK] = crack
+    history[H_CRACK_MAX] = crack_max
     history[H_RATE] = rate
     history[H_DIF] = rf
     g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
@@ -842,7 +869,38 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
     """
     tr = deps[0] + deps[1] + deps[2]
     eps_v = history[H_EPS_V] + tr
-    p_tr, kmod, eps_min = _eos(params, eps_v - history[H_EPS_V_PL], history[H_EPS_V_MIN])
+    eps_pl = history[H_EPS_V_PL]
+    crack = history[H_CRACK]
+    crack_max = history[H_CRACK_MAX]
+    p_tr, kmod, eps_min = _eos(params, eps_v - eps_pl, history[H_EPS_V_MIN])
+    eps_zero = 0.0      # elastic volume strain of zero pressure (used only once a crack has opened)
+    if crack_max > 0.0:
+        # the crack is a gap between zero and its widest opening: it closes at zero pressure before the solid
+        # is compressed, and re-opens at zero pressure (no new damage) before the solid is pulled; p = 0 on
+        # the unloading line of the most compacted state
+        eps_min0 = history[H_EPS_V_MIN]
+        p_min, k_min, _ = _eos(params, eps_min0, eps_min0)
+        eps_zero = eps_min0 + p_min / k_min
+        if p_tr > 0.0 and crack > 0.0:
+            close = eps_zero - (eps_v - eps_pl)
+            if close < crack:
+                crack -= close
+                eps_pl -= close
+                p_tr, kmod, eps_min = 0.0, k_min, eps_min0      # exactly zero: no cut-off by round-off
+            else:
+                eps_pl -= crack
+                crack = 0.0
+                p_tr, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min0)
+        elif p_tr < 0.0 and crack < crack_max:
+            reopen = (eps_v - eps_pl) - eps_zero
+            if reopen < crack_max - crack:
+                crack += reopen
+                eps_pl += reopen
+                p_tr, kmod, eps_min = 0.0, k_min, eps_min0
+            else:
+                eps_pl += crack_max - crack
+                crack = crack_max
+                p_tr, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min0)
     nu = params[P_NU]
     g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
     two_g = 2.0 * g
@@ -886,7 +944,7 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
         r_min = 1.0 if psi >= 1.0 else psi * (1.0 - 1e-12)   # margin: rounding of r'(theta)
         if q_tr <= r_min * y1:
             return _store_state(stress, history, 1.0, s0, s1, s2, s3, s4, s5, p_tr, lam, lam_m, eps_v, 0.0,
-                                eps_min, history[H_EPS_V_PL], rate, rf, kmod, nu)
+                                eps_min, eps_pl, crack, crack_max, rate, rf, kmod, nu)
     cos_t = 0.5
     wr1 = 1.0
     dy_dp = 0.0
@@ -894,7 +952,7 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
         cos_t, wr1, dy_dp = _return_setup(params, s0, s1, s2, s3, s4, s5, j2, p_tr, rf, eta0, lam < lam_m, psi,
                                           ym1, yy1, yr1)
     return kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod, s0, s1, s2, s3, s4, s5,
-                      q_tr, rate, rf, eta0, psi, ym1, yy1, yr1, cos_t, wr1, dy_dp)
+                      q_tr, rate, rf, eta0, psi, ym1, yy1, yr1, cos_t, wr1, dy_dp, eps_pl, crack, crack_max, eps_zero)
 
 
 @numba.njit(cache=True)
@@ -910,7 +968,7 @@ def _return_setup(params, s0, s1, s2, s3, s4, s5, j2, p_tr, rf, eta0, hardening,
 
 @numba.njit(cache=True)
 def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod, s0, s1, s2, s3, s4, s5, q_tr,
-               rate, rf, eta0, psi, ym1, yy1, yr1, cos_t, wr1, dy_dp_smooth):
+               rate, rf, eta0, psi, ym1, yy1, yr1, cos_t, wr1, dy_dp_smooth, eps_pl, crack, crack_max, eps_zero):
     """The part of :func:`kcc_update` after its elastic screen, for a point that did not pass it.
 
     Takes what the screen computed (so that a caller that screens a batch of points at once, e.g.
@@ -933,6 +991,9 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
         cos_t, wr1, dy_dp_smooth: cos(theta) of the trial deviator, r'(theta, psi) and the analytic dy/dp
             at the trial state (:func:`_return_setup`); psi ... dy_dp_smooth are ignored (any value) beyond
             the tensile pressure cut-off.
+        eps_pl, crack, crack_max, eps_zero: the plastic volume strain, open crack and widest crack (-) after
+            :func:`kcc_update`'s crack closure / re-opening of the trial state (the history's values when
+            crack_max = 0), and the elastic volume strain of zero pressure (0 when crack_max = 0).
 
     Returns:
         K + 4G/3 (Pa) with the current unloading bulk modulus.
@@ -940,7 +1001,6 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
     nu = params[P_NU]
     g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
     p_old = -(stress[0] + stress[1] + stress[2]) / 3.0
-    eps_pl = history[H_EPS_V_PL]
     lam = history[H_LAMBDA]
     lam_m = params[P_LAMBDA_M]
     ft_cut = params[P_FT] if lam < lam_m else eta0 * params[P_FT]
@@ -956,6 +1016,8 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
         soft_scale = _soft_scale(params, elem_length)
         d_open = (p_cut - p_tr) / kmod
         eps_pl += d_open
+        crack += d_open
+        crack_max = max(crack_max, crack)
         p = p_cut
         dmu = q_tr / (3.0 * g)
         # the opening drives the volumetric (b3) damage below; it still counts as plastic strain
@@ -993,6 +1055,8 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
                     dil = params[P_OMEGA] * dy_dp
                     # the dilatant volume raises p: dp/ddmu = K dil, on the loading curve if at eps_min
                     k_p = _eos_loading_modulus(params, eps_min) if eps_v - eps_pl <= eps_min else kmod
+                    if crack > 0.0 and p_tr >= 0.0:
+                        k_p = 0.0          # the dilatant volume first fills the open crack
                     slope0 += dy_dp * k_p * dil
             # Effective plastic strain increment sqrt(2/3 deps_p : deps_p) of the whole plastic strain
             # (Malvar et al. 1997; the paper's Eq. 27): the radial deviatoric flow gives dmu, the dilatant
@@ -1030,16 +1094,20 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
                        * (c_h if hardening or not softening else c_s))
             eps_e = eps_v - eps_pl
             dmu, lam = _return_map(params, q_tr, 3.0 * g, lam, eps_e, eps_min, dil, cos_t, rf, rates,
-                                   f0, slope0)
+                                   f0, slope0, crack, eps_zero)
             eff_dmu = norm * dmu
             q_new = max(0.0, q_tr - 3.0 * g * dmu)
             scale = q_new / q_tr
             if dil > 0.0:
                 eps_pl += dil * dmu
+                if crack > 0.0 and eps_v - eps_pl < eps_zero:
+                    fill = min(crack, eps_zero - (eps_v - eps_pl))
+                    crack -= fill
+                    eps_pl -= fill
                 p, kmod, eps_min = _eos(params, eps_v - eps_pl, eps_min)
 
     return _store_state(stress, history, scale, s0, s1, s2, s3, s4, s5, p, lam, lam_m, eps_v, eff_dmu, eps_min,
-                        eps_pl, rate, rf, kmod, nu)
+                        eps_pl, crack, crack_max, rate, rf, kmod, nu)
 
 
 def _derived_constants(prm: np.ndarray) -> None:

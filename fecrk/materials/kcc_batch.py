@@ -10,7 +10,10 @@ lanes that pass it get the elastic result there, and only the others call
 two or more lanes return, their r'(theta, psi) and analytic dy/dp come from vector lanes too
 (:func:`_setup_lanes`; the Lode angles before it, lane after lane: acos and cos do not vectorise). The
 arithmetic of a lane is that of :func:`kcc_update`, operation for operation, and a lane passes the screen
-exactly when :func:`kcc_update`'s screen passes it, so results are the same bit for bit.
+exactly when :func:`kcc_update`'s screen passes it, so results are the same bit for bit. A lane whose point
+has an open or opened crack (history ``crack_opening`` or ``crack_opening_max`` > 0) is not screened: it
+takes :func:`kcc_update` from the step's inputs, whose crack closure and re-opening come before its screen
+(they change the trial pressure, the bulk modulus and the plastic volume).
 
 The batch works in its own region of the FE scratch, :data:`KCC_ROWS` rows of :data:`LANES` doubles per
 lane: the stress (in/out), the strain increment, the cell length, the failed flag, the modulus (out), the
@@ -31,12 +34,13 @@ from numba.np.unsafe.ndarray import to_fixed_tuple
 
 from fecrk.jit import simd_batch
 from fecrk.materials import kcc_params as kp
-from fecrk.materials.kcc import (H_DELTA, H_DIF, H_EPS_P, H_EPS_V, H_EPS_V_MIN, H_EPS_V_PL, H_LAMBDA, H_RATE,
+from fecrk.materials.kcc import (H_CRACK, H_CRACK_MAX, H_DELTA, H_DIF, H_EPS_P, H_EPS_V, H_EPS_V_MIN, H_EPS_V_PL,
+                                 H_LAMBDA, H_RATE,
                                  N_DAMAGE, N_EOS, N_PARAMS, P_A0, P_A0Y, P_A1, P_A1F, P_A1Y, P_A2, P_A2F,
                                  P_A2Y, P_ALPHA, P_EOS_EPS, P_EOS_K, P_EOS_P, P_ETA, P_FC, P_FT, P_FYC, P_LAM,
                                  P_FC_3, P_FYC_3, P_LAMBDA_M, P_NU, P_PSI_1, P_PSI_B, P_PSI_P3, P_PSI_P4, P_PSI_PB, P_PSI_S1,
                                  P_PSI_S2, P_PSI_S3, P_PSI_S4, P_RATE_ON, P_YIELD_LIN, _lode_angle_cos, _return_setup,
-                                 kcc_return)
+                                 kcc_return, kcc_update)
 
 # _eos_lanes and _eta_lanes unroll the tables by hand
 assert N_EOS == 10 and N_DAMAGE == 13, "kcc_batch unrolls 10-point EOS and 13-point damage tables"
@@ -44,7 +48,8 @@ assert N_EOS == 10 and N_DAMAGE == 13, "kcc_batch unrolls 10-point EOS and 13-po
 #: lanes of a batch (the FE batch size, checked by hex_fe)
 LANES = 8
 KB_S = 0                     # 6 rows: stress (rotated, in; updated, out)
-KB_E = KB_S + 6              # 6 rows: strain increment (in); the trial deviator (Pa, out of the screen)
+KB_E = KB_S + 6              # 6 rows: strain increment (in); the trial deviator (Pa, out of the screen), but a
+                             # cracked lane's (KB_CRACKED) strain increment stays, for its kcc_update
 KB_LEN = KB_E + 6            # cell length (m)
 KB_KFAIL = KB_LEN + 1        # non-zero: the point failed in the kinematics, skip it
 KB_MOD = KB_KFAIL + 1        # P-wave modulus (out)
@@ -52,7 +57,9 @@ KB_EPS_V = KB_MOD + 1        # history eps_v (in), the new eps_v (out of the scr
 KB_EPS_PL = KB_EPS_V + 1     # history plastic volume strain (in)
 KB_EPS_MIN = KB_EPS_PL + 1   # history eps_v_min (in), the trial EOS's eps_v_min (out of the screen)
 KB_LAM = KB_EPS_MIN + 1      # history lambda (in)
-KB_ELASTIC = KB_LAM + 1      # 1.0 when the lane passed the elastic screen (out)
+KB_CRACKED = KB_LAM + 1      # 1.0 when the history has an open or opened crack (crack_opening or crack_opening_max
+                             # > 0; in): the screen leaves the lane to kcc_update (its crack closure and re-opening)
+KB_ELASTIC = KB_CRACKED + 1  # 1.0 when the lane passed the elastic screen (out)
 # what the screen computed, for kcc_return of the lanes that did not pass it (out of the screen)
 KB_P_TR = KB_ELASTIC + 1     # trial pressure (Pa)
 KB_KMOD = KB_P_TR + 1        # unloading bulk modulus (Pa)
@@ -325,8 +332,9 @@ def _screen_lanes(kw, nb, prm):
         y_soft = (_pos(3.0 * (p_tr + eta0 * ft)) if p_tr < 0.0 else yr + eta0 * (ym - yr))
         y1 = yy + eta0 * (ym - yy) if hardening else y_soft
         r_min = 1.0 if psi >= 1.0 else psi * (1.0 - 1e-12)
-        # a failed lane keeps its inputs, as the point-by-point loop skips it
-        elastic = p_tr >= p_cut and q_tr <= r_min * y1 and _get(kw, KB_KFAIL, c) == 0.0
+        # a failed lane keeps its inputs, as the point-by-point loop skips it; a cracked one too, for kcc_update
+        cracked = _get(kw, KB_CRACKED, c) != 0.0
+        elastic = p_tr >= p_cut and q_tr <= r_min * y1 and _get(kw, KB_KFAIL, c) == 0.0 and not cracked
         # the elastic result (scale 1, p = p_tr), or the inputs kept for the point-by-point update
         _set(kw, KB_S, c, s0 - p_tr if elastic else r0)
         _set(kw, KB_S + 1, c, s1 - p_tr if elastic else r1)
@@ -338,12 +346,12 @@ def _screen_lanes(kw, nb, prm):
         _set(kw, KB_EPS_V, c, eps_v)
         _set(kw, KB_EPS_MIN, c, eps_min)
         _set(kw, KB_ELASTIC, c, 1.0 if elastic else 0.0)
-        _set(kw, KB_E, c, s0)
-        _set(kw, KB_E + 1, c, s1)
-        _set(kw, KB_E + 2, c, s2)
-        _set(kw, KB_E + 3, c, s3)
-        _set(kw, KB_E + 4, c, s4)
-        _set(kw, KB_E + 5, c, s5)
+        _set(kw, KB_E, c, d0 if cracked else s0)
+        _set(kw, KB_E + 1, c, d1 if cracked else s1)
+        _set(kw, KB_E + 2, c, d2 if cracked else s2)
+        _set(kw, KB_E + 3, c, d3 if cracked else s3)
+        _set(kw, KB_E + 4, c, d4 if cracked else s4)
+        _set(kw, KB_E + 5, c, d5 if cracked else s5)
         _set(kw, KB_P_TR, c, p_tr)
         _set(kw, KB_KMOD, c, kmod)
         _set(kw, KB_J2, c, j2)
@@ -467,7 +475,8 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
         nb: lanes in use; params: the part's K&C parameters (rate effects off, see :func:`batch_ready`);
         history: (points, N_HISTORY+) history of all points, updated in place for the batch's points;
         points, k0: the batch is points[k0:k0+nb]; dt: time step (s; unused: no rate effects in a batch);
-        sbuf: 6 doubles, the stress handed to :func:`kcc_return`; dbuf: unused (6 doubles).
+        sbuf: 6 doubles, the stress handed to :func:`kcc_return` (or :func:`kcc_update`); dbuf: 6 doubles, the
+        strain increment handed to :func:`kcc_update` (a cracked lane's).
     """
     for c in range(nb):
         p = points[k0 + c]
@@ -475,17 +484,18 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
         _set(kw, KB_EPS_PL, c, history[p, H_EPS_V_PL])
         _set(kw, KB_EPS_MIN, c, history[p, H_EPS_V_MIN])
         _set(kw, KB_LAM, c, history[p, H_LAMBDA])
+        _set(kw, KB_CRACKED, c, 1.0 if history[p, H_CRACK] > 0.0 or history[p, H_CRACK_MAX] > 0.0 else 0.0)
     prm = to_fixed_tuple(params, N_PARAMS)
     _screen_lanes(kw, nb, prm)
     returns = 0
     for c in range(nb):
-        if _get(kw, KB_ELASTIC, c) == 0.0 and _get(kw, KB_KFAIL, c) == 0.0:
+        if _get(kw, KB_ELASTIC, c) == 0.0 and _get(kw, KB_KFAIL, c) == 0.0 and _get(kw, KB_CRACKED, c) == 0.0:
             returns += 1
     if returns > 1:
         # half of a return's set-up for all lanes at once (one return alone does it itself): the Lode angles
         # (acos and cos: scalar, but the lanes' chains overlap), then r' and dy/dp in vector lanes
         for c in range(nb):
-            if _get(kw, KB_ELASTIC, c) != 0.0 or _get(kw, KB_KFAIL, c) != 0.0:
+            if _get(kw, KB_ELASTIC, c) != 0.0 or _get(kw, KB_KFAIL, c) != 0.0 or _get(kw, KB_CRACKED, c) != 0.0:
                 _set(kw, KB_COS, c, 0.5)          # unused
                 continue
             _set(kw, KB_COS, c, _lode_angle_cos(_get(kw, KB_E, c), _get(kw, KB_E + 1, c), _get(kw, KB_E + 2, c),
@@ -506,6 +516,16 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
             history[p, H_EPS_V_MIN] = _get(kw, KB_EPS_MIN, c)
             history[p, H_RATE] = 0.0
             history[p, H_DIF] = 1.0
+        elif _get(kw, KB_CRACKED, c) != 0.0:
+            # an open or opened crack: kcc_update from the step's inputs (stress kept by the screen, the strain
+            # increment in KB_E), with its crack closure / re-opening before the screen
+            for i in range(6):
+                sbuf[i] = _get(kw, KB_S + i, c)
+                dbuf[i] = _get(kw, KB_E + i, c)
+            modulus = kcc_update(params, sbuf, history[p], dbuf, dt, _get(kw, KB_LEN, c))
+            for i in range(6):
+                _set(kw, KB_S + i, c, sbuf[i])
+            _set(kw, KB_MOD, c, modulus)
         else:
             for i in range(6):
                 sbuf[i] = _get(kw, KB_S + i, c)
@@ -526,7 +546,8 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
                                  _get(kw, KB_E, c), _get(kw, KB_E + 1, c), _get(kw, KB_E + 2, c),
                                  _get(kw, KB_E + 3, c), _get(kw, KB_E + 4, c), _get(kw, KB_E + 5, c),
                                  _get(kw, KB_Q_TR, c), 0.0, 1.0, _get(kw, KB_ETA, c), _get(kw, KB_PSI, c),
-                                 _get(kw, KB_YM, c), _get(kw, KB_YY, c), _get(kw, KB_YR, c), cos_t, wr1, dy_dp)
+                                 _get(kw, KB_YM, c), _get(kw, KB_YY, c), _get(kw, KB_YR, c), cos_t, wr1, dy_dp,
+                                 history[p, H_EPS_V_PL], history[p, H_CRACK], history[p, H_CRACK_MAX], 0.0)
             for i in range(6):
                 _set(kw, KB_S + i, c, sbuf[i])
             _set(kw, KB_MOD, c, modulus)

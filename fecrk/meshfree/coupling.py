@@ -39,6 +39,13 @@ fully damaged K&C rubble keeps its pressure-dependent strength until its kinemat
 flags live in the store (``store.spent``), so a restart keeps them; output marks spent nodes (node
 class 3, every local cell of the node spent) and the cell field ``spent``.
 
+The FE layer (cells at essential constraints and the symmetry-plane cells that must stay FE) cannot
+convert. Under ``coupled`` with the geometric trigger and ``spend``, an FE-layer point whose corner
+Jacobian ratio falls below ``geometric_trigger``, or whose cell's largest principal stretch (of the mean F)
+exceeds ``spent_max_stretch``, is spent the same way instead of inverting and stopping the run (summary
+``fe_layer_spent``), as LS-DYNA's ERODE = 1 deletes solids whose step collapses instead of terminating: a
+debris cell torn along the penetration's symmetry plane, or a projectile rim cell there.
+
 MPI: a point's RK neighbours must be nodes this rank holds (owned or ghost: the nodes of its own
 cells). At set-up every RK row is checked against a global search and the run is refused, naming the
 largest support that works, if a support reaches beyond the rank's nodes.
@@ -62,6 +69,7 @@ from fecrk.elements.hex_fe import hourglass_kernel_coefficient
 from fecrk.elements.hex_ops import _corner_det
 from fecrk.elements.hex_rk import (FAIL_MESSAGES_RK, build_point_tables, cell_centroids, make_rk_scratch,
                                    rk_forces_spending)
+from fecrk.erosion import KIND_PRINCIPAL, reference_gradients, strain_measure
 from fecrk.meshfree.rk import build_rk_tables, nodal_spacing
 
 NODE_FE, NODE_COUPLED, NODE_RK, NODE_SPENT = 0, 1, 2, 3
@@ -168,6 +176,22 @@ def geometric_fired_points(candidates, point_part, part_allowed, cells, x, inver
 
 
 @numba.njit(cache=True)
+def layer_spent_points(candidates, layer_cells, x, layer_inverse_reference, layer_gradients, low, log_stretch,
+                       out):
+    """Write the ``candidates`` (positions in the FE-layer arrays) whose smallest corner Jacobian ratio is below
+    ``low`` or whose cell's largest principal log stretch exceeds ``log_stretch`` (inf when det F <= 0) into
+    ``out``; return how many. NaN fires. One pass, no allocation: this runs after every step."""
+    n = 0
+    for j in range(candidates.shape[0]):
+        k = candidates[j]
+        r = min_corner_ratio(layer_cells, x, layer_inverse_reference, k)
+        if not (r >= low and strain_measure(k, layer_cells, x, layer_gradients, KIND_PRINCIPAL) <= log_stretch):
+            out[n] = k
+            n += 1
+    return n
+
+
+@numba.njit(cache=True)
 def _node_classes_into(cells, R, rmax, rmin, classes):
     for node in range(rmax.shape[0]):
         rmax[node] = 0.0
@@ -218,7 +242,9 @@ class HexRK(ForceContributor):
     conversion sets R and the trigger flag in the store and replaces ``store.fe_points``, so the
     FE family stops integrating the converted points. Objects in :attr:`listeners` are called as
     ``listener(family, new_cells, R_before)`` after every conversion, with the local cells whose R
-    left 0 and a copy of R before the conversion.
+    left 0 and a copy of R before the conversion. Objects in :attr:`spent_listeners` are called as
+    ``listener(family)`` on every rank after a step in which points were spent on any rank (collective; a
+    restart calls them once if the checkpoint holds spent points).
     """
 
     name = "hex-rk"
@@ -251,6 +277,7 @@ class HexRK(ForceContributor):
         self.points = np.zeros(0, dtype=np.int64)
         self.conversion_events = []        # (time, global RK point count) after each conversion
         self.listeners = []
+        self.spent_listeners = []
         self._particles = None
         self._scratch = make_rk_scratch()               # the RK loop's batch scratch, reused every step
         self._kernel = StepKernel(rk_forces_spending)
@@ -262,6 +289,7 @@ class HexRK(ForceContributor):
         self._spend_limits = (self.spent_min_jacobian, self.spent_max_stretch)
         self._moduli = np.array([p.material.elastic_moduli() for p in store.parts] or [(1.0, 1.0)], dtype=float)
         self.spent_events = []             # (time, points spent on this rank at that step)
+        self.fe_layer_spent_events = []    # (time, FE-layer points spent on this rank: crushed or torn)
         self._spent_in_kernel = 0
         self._dt_held = np.inf            # the last finite step this family set (s), held when all are spent
         self.min_jacobian_seen = np.inf
@@ -306,6 +334,20 @@ class HexRK(ForceContributor):
             self._inverse_reference = (1.0 / ref).astype(np.float32)
         else:
             self._inverse_reference = np.zeros((0, 8), dtype=np.float32)
+        self._layer_cells = None
+        if self.geometric_limit > 0.0 and self.spend:
+            # the FE layer's own arrays (it is a thin layer): cells, 1 / reference corner Jacobians, reference
+            # gradients for the cell's mean F (the principal stretch test of spent RK points)
+            self._layer = np.flatnonzero(self.fe_only).astype(np.int64)
+            self._layer_cells = np.ascontiguousarray(md.cells[self._layer])
+            self._layer_inverse_reference = np.ascontiguousarray(self._inverse_reference[self._layer])
+            self._layer_gradients = np.empty((self._layer.size, 8, 3))
+            reference_gradients(self._layer_cells, md.X, self._layer_gradients)
+
+    def _layer_live_mask(self, store) -> np.ndarray:
+        """Per FE-layer cell: still integrated by FE (R = 0 and not spent)."""
+        cells = self._layer
+        return (self.R[cells] == 0.0) & (store.spent[cells] == 0.0)
 
     def _free_symmetry_cells(self, model) -> int:
         """Keep FE the cells on ``fe_layer = False`` symmetry planes whose RK rows are not their own 8 nodes.
@@ -348,7 +390,8 @@ class HexRK(ForceContributor):
         # FE: the points never converted. A spent point (R > 0) is in neither list: it must not come back
         # to the FE family at a later conversion (it would be integrated again, its trigger would fire every
         # step, and its cell, crushed beyond use, would stop the run at its FE corner check)
-        self.store.fe_points = np.flatnonzero(self.R == 0.0).astype(np.int64)
+        # (an FE-layer cell spent at the geometric trigger has R = 0 and stays out too)
+        self.store.fe_points = np.flatnonzero((self.R == 0.0) & (self.store.spent == 0.0)).astype(np.int64)
         # A table row depends only on its point's RK row and R: rows whose R did not change are kept as they
         # are (bit for bit what a rebuild gives) and only new points and points whose R rose are built
         # (vci corrects all rows together: always a full build there)
@@ -544,9 +587,11 @@ class HexRK(ForceContributor):
     def after_step(self) -> bool:
         """Spend degenerate points, test the trigger and convert (collective); True when points converted on
         any rank."""
-        if self.spend and self.points.size:
-            self._spend_degenerate()
+        spent_here = self._spend_degenerate() if self.spend and self.points.size else 0
+        comm = self.mesh.comm
         if self.method != "coupled":
+            if self.spent_listeners and (comm.allreduce(spent_here) if comm.size > 1 else spent_here):
+                self._tell_spent()
             return False
         store = self.store
         if getattr(self, "_candidates_for", None) is not store.fe_points:
@@ -556,6 +601,14 @@ class HexRK(ForceContributor):
             self._candidates_for = store.fe_points
             self._fired = np.empty_like(self._candidates)
             self._fired_geometric = np.empty_like(self._candidates)
+            # FE-layer points (constraints, symmetry planes) cannot convert: crushed to the geometric trigger
+            # or stretched past spent_max_stretch they are spent (positions in the layer arrays)
+            if self._layer_cells is not None:
+                live = self._layer_live_mask(store)
+                self._layer_candidates = np.flatnonzero(live).astype(np.int32)
+            else:
+                self._layer_candidates = np.zeros(0, dtype=np.int32)
+            self._layer_fired = np.empty_like(self._layer_candidates)
         n_fired = fired_points(self._candidates, self._trigger_kind, store.part, self._part_column, store.history,
                                store.stress, float(self.trigger_threshold), self._fired)
         n_geometric = 0
@@ -563,9 +616,24 @@ class HexRK(ForceContributor):
             n_geometric = geometric_fired_points(self._candidates, store.part, self._geometric_parts, self.mesh.cells,
                                                  self.nodes.x, self._inverse_reference, self.geometric_limit,
                                                  self._fired_geometric)
-        comm = self.mesh.comm
+            if self._layer_candidates.size:
+                n_layer = layer_spent_points(self._layer_candidates, self._layer_cells, self.nodes.x,
+                                             self._layer_inverse_reference, self._layer_gradients,
+                                             self.geometric_limit, np.log(self.spent_max_stretch),
+                                             self._layer_fired)
+                if n_layer:
+                    spent_here += self._spend_fe_layer(self._layer[self._layer_fired[:n_layer]])
         n_local = n_fired + n_geometric
-        n_new = comm.allreduce(n_local) if comm.size > 1 else n_local
+        if self.spent_listeners:
+            # one reduction for both counts (the trigger's is there every step anyway)
+            counts = np.array([n_local, spent_here], dtype=np.int64)
+            if comm.size > 1:
+                counts = comm.allreduce(counts)
+            n_new = int(counts[0])
+            if counts[1]:
+                self._tell_spent()
+        else:
+            n_new = comm.allreduce(n_local) if comm.size > 1 else n_local
         if n_new == 0:
             return False
         fired = self._fired[:n_fired].astype(np.int64)
@@ -607,23 +675,46 @@ class HexRK(ForceContributor):
         """
         store = self.store
         if self._spent_in_kernel == 0:
-            return
+            return 0
         self._spent_in_kernel = 0
         gone = self._spend_flags[self.points] != 0.0
         new = self.points[gone]
-        st = store.stress[new]
-        moduli = self._moduli[store.part[new]]
-        mean = st[:, :3].mean(axis=1)
-        dev = st[:, :3] - mean[:, None]
-        ss = np.sum(dev ** 2, axis=1) + 2.0 * np.sum(st[:, 3:] ** 2, axis=1)
-        released = float(np.sum(0.5 * (mean ** 2 / moduli[:, 0] + ss / (2.0 * moduli[:, 1])) * store.volume[new]))
-        totals = self.ledger.totals
-        totals[self._k_int] -= released
-        totals[self._k_spent] += released
-        store.stress[new] = 0.0
+        self._release_stress(new)
         self.points = self.points[~gone]
         self.rows = self.rows[~gone]
         self.spent_events.append((self.nodes.t, int(new.size)))
+        return int(new.size)
+
+    def _release_stress(self, points):
+        """Zero the stress of newly spent ``points``; their elastic energy moves from internal to spent."""
+        store = self.store
+        st = store.stress[points]
+        moduli = self._moduli[store.part[points]]
+        mean = st[:, :3].mean(axis=1)
+        dev = st[:, :3] - mean[:, None]
+        ss = np.sum(dev ** 2, axis=1) + 2.0 * np.sum(st[:, 3:] ** 2, axis=1)
+        released = float(np.sum(0.5 * (mean ** 2 / moduli[:, 0] + ss / (2.0 * moduli[:, 1]))
+                                * store.volume[points]))
+        totals = self.ledger.totals
+        totals[self._k_int] -= released
+        totals[self._k_spent] += released
+        store.stress[points] = 0.0
+
+    def _spend_fe_layer(self, points) -> int:
+        """Spend FE-layer ``points`` crushed to the geometric trigger or torn past ``spent_max_stretch`` (this
+        rank; they cannot convert):
+        no stress, no force, no step limit from now on, as a spent RK point; their nodes keep mass, momentum
+        and constraints. Returns how many."""
+        store = self.store
+        store.spent[points] = 1.0
+        self._release_stress(points)
+        store.fe_points = store.fe_points[store.spent[store.fe_points] == 0.0]     # replaced, not edited
+        self.fe_layer_spent_events.append((self.nodes.t, int(points.size)))
+        return int(points.size)
+
+    def _tell_spent(self):
+        for listener in self.spent_listeners:
+            listener(self)
 
     def global_count(self) -> int:
         """RK and coupled points on all ranks."""
@@ -633,12 +724,14 @@ class HexRK(ForceContributor):
         rank = self.mesh.comm.rank
         return {}, {"conversion_events": [list(e) for e in self.conversion_events],
                     f"spent_events_rank{rank}": [list(e) for e in self.spent_events],
+                    f"fe_layer_spent_events_rank{rank}": [list(e) for e in self.fe_layer_spent_events],
                     f"spent_extremes_rank{rank}": [self.min_jacobian_seen, self.max_stretch_seen]}
 
     def restore(self, arrays, meta):
         self.conversion_events = [tuple(e) for e in meta.get("conversion_events", [])]
         rank = self.mesh.comm.rank
         self.spent_events = [tuple(e) for e in meta.get(f"spent_events_rank{rank}", [])]
+        self.fe_layer_spent_events = [tuple(e) for e in meta.get(f"fe_layer_spent_events_rank{rank}", [])]
         self.min_jacobian_seen, self.max_stretch_seen = meta.get(f"spent_extremes_rank{rank}", [np.inf, 1.0])
         self._rk_cache = None
         self._table_points = None         # R and the spent flags come from the checkpoint: build every row
@@ -647,6 +740,8 @@ class HexRK(ForceContributor):
         if comm.size > 1:
             self._triggered = np.concatenate(comm.allgather(self._triggered))
         self._rebuild()
+        if self.spent_listeners and comm.allreduce(int(np.count_nonzero(self.store.spent))):
+            self._tell_spent()
 
     def node_classes(self) -> np.ndarray:
         """Per local node: 0 FE, 1 coupled, 2 RK (from the R of the points it touches), 3 spent (every local
@@ -661,6 +756,21 @@ class HexRK(ForceContributor):
             live[md.cells[~spent].ravel()] = True
             cls[~live & (cls > 0)] = NODE_SPENT
         return cls
+
+    def free_particles(self) -> np.ndarray:
+        """Per local node: True when every cell it belongs to, on any rank, is spent (a free particle, held by
+        nothing but contact); collective."""
+        md = self.mesh
+        spent = self.store.spent != 0.0
+        if not spent.any() and md.comm.size == 1:
+            return np.zeros(md.num_nodes, dtype=bool)
+        if getattr(self, "_live", None) is None:
+            self._live = md.node_vector("rk_live_cells", width=1)
+        live = self._live.array
+        live[:] = 0.0
+        live[:, 0] = np.bincount(md.cells[~spent].ravel(), minlength=md.num_nodes)
+        self._live.complete()
+        return live[:, 0] == 0.0
 
     def open_output(self, directory):
         from fecrk import io
@@ -726,6 +836,7 @@ class HexRK(ForceContributor):
             geometric = {"geometric_trigger": self.geometric_limit, "points_converted_geometric": self.geometric_count()}
         return {**self.spent_summary(), **geometric, "rk_points": self.global_count(),
                 "fe_layer_points": comm.allreduce(int(self.fe_only.sum())),
+                "fe_layer_spent": comm.allreduce(sum(k for _, k in self.fe_layer_spent_events)),
                 "symmetry_cells_free": comm.allreduce(int(self.symmetry_cells_free)),
                 "rk_support": self.support, "rk_integration": self.integration,
                 "vci_residual": getattr(self, "vci_residual", None),

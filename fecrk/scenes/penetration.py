@@ -79,9 +79,10 @@ before it converts) and the mesh does not resolve the penetration; the contact's
 negative (up to 11 % of the initial kinetic energy, springs switched on deep) until ``contact_ignore``
 (LS-DYNA's IGNORE = 1, default true) ignored the penetration a contact is found with; the reversed pair
 keeps the slab's top facets after their cells convert or are spent (``set_master`` is driven by erosion only); converted slab nodes keep slave
-thickness 0; an ogive into a thick target (Forrestal's check, ``demos/forrestal.py``) stops at 14 % of
-Forrestal's depth and rebounds: no cell converts under the confined nose. docs/penetration.md has the
-measurements.
+thickness 0 until they are free particles (every cell spent: ``particle_thickness`` times their spacing); an
+ogive into a thick target (Forrestal's check, ``demos/forrestal.py``) stops at 14 % of Forrestal's depth and
+rebounds: no cell converts under the confined nose, and a plastic-strain trigger gets deeper only through
+hourglass modes. docs/penetration.md has the measurements.
 
 Erosion (``method = "fe"`` with ``erosion``, ``erosion_limit``: :mod:`fecrk.erosion`): the contact erodes with
 the slab (``eroding = true``): the reversed pair's masters become the exterior faces of the live slab cells
@@ -141,6 +142,13 @@ class Penetration(Scene):
         "cells_xy": Field(48, int, 2, 2000, help="target slab cells across the whole length and width (the "
                                                  "quarter has about half each way; 48: 25.4 mm)"),
         "cells_z": Field(8, int, 1, 400, help="target slab cells through the thickness (8: 12.7 mm)"),
+        "grading_ratio": Field(1.0, float, 1.0, 2.0, help="in-plane grading of the slab: largest size ratio of "
+                               "neighbouring cells outside fine_radius (1: uniform)"),
+        "fine_radius": Field(None, float, 0.0, 100.0, open_low=True, unit="m",
+                             help="half-size of the central square kept at the finest cell length / cells_xy "
+                                  "when grading (None: 1.5 projectile_diameter)"),
+        "max_cell_ratio": Field(4.0, float, 1.0, 100.0, help="largest graded slab cell as a multiple of "
+                                "length / cells_xy"),
         "decomposition": Field("sectors", str, choices=("sectors", "graph"),
                                help="MPI ranks: angular sectors about the impact axis, each with its share of "
                                     "the crater (sectors), or DOLFINx's graph partitioner"),
@@ -151,6 +159,15 @@ class Penetration(Scene):
         "fc": Field(41.4e6, float, 5.0e6, 200.0e6, unit="Pa", help="unconfined compressive strength f'c (K&C)"),
         "density": Field(2300.0, float, 0.0, np.inf, unit="kg/m^3", help="concrete density", **POSITIVE),
         "rate_effects": Field(True, bool, help="K&C dynamic increase factors and the bars' rate law"),
+        "target_material": Field("kcc", str, choices=("kcc", "j2"),
+                                 help="slab material: kcc (K&C concrete of f'c) or j2 (elastic-perfectly plastic "
+                                      "von Mises of the target_* fields and the density, no rate law: the "
+                                      "numerics against spherical cavity-expansion theory)"),
+        "target_youngs_modulus": Field(30.0e9, float, 0.0, np.inf, unit="Pa", help="j2 target: E", **POSITIVE),
+        "target_poissons_ratio": Field(0.45, float, 0.0, 0.5, open_high=True, help="j2 target: nu"),
+        "target_yield_stress": Field(136.0e6, float, 0.0, np.inf, unit="Pa",
+                                     help="j2 target: yield stress Y (136 MPa: Hill's cavity pressure A Y of about "
+                                          "Forrestal's S f'c at 58.4 MPa with the defaults)", **POSITIVE),
         # rebar
         "rebar": Field(True, bool, help="model the bars (false: plain concrete)"),
         "bar_diameter": Field(0.01905, float, 0.0, 1.0, open_low=True, unit="m", help="bar diameter (#6: 19.05 mm)"),
@@ -211,6 +228,9 @@ class Penetration(Scene):
                                      "depth_ratio, facets dragged into the hole, facet changes) is pushed only "
                                      "by the penetration beyond that (false: by all of it, which created 0.9 MJ "
                                      "on the paper case; see docs/penetration.md)"),
+        "particle_thickness": Field(0.5, float, 0.0, 2.0,
+                                    help="contact thickness of free particles (slab nodes whose every cell is "
+                                         "spent) against the projectile, in nodal spacings (0: none)"),
         "section_times": Field("0.2e-3,0.5e-3", str,
                                help="times after impact (s, comma separated) of the section picture; times past "
                                     "t_end are replaced by t_end / 2 and t_end"),
@@ -300,8 +320,14 @@ class Penetration(Scene):
 
     # ---- materials -------------------------------------------------------------------------------
     def concrete(self):
+        """The slab's material: K&C of f'c, or the elastic-perfectly plastic check target (``target_material``)."""
+        from fecrk.materials import Steel
         from fecrk.materials.kcc import KCCConcrete
         c = self.config
+        if c["target_material"] == "j2":
+            return Steel(density=c["density"], youngs_modulus=c["target_youngs_modulus"],
+                         poissons_ratio=c["target_poissons_ratio"], yield_stress=c["target_yield_stress"],
+                         tangent_modulus=0.0, rate_law="none")
         return KCCConcrete.from_fc(c["fc"], density=c["density"], rate_effects=c["rate_effects"])
 
     def bar_steel(self):
@@ -341,7 +367,10 @@ class Penetration(Scene):
             if comm.rank == 0:
                 sym = self.resolved_symmetry(c)
                 slab = dict(length=c["length"], width=c["width"], thickness=c["thickness"], cells_xy=c["cells_xy"],
-                            cells_z=c["cells_z"], quarter=sym == "quarter", half=sym == "half", rebar=self.layout())
+                            cells_z=c["cells_z"], quarter=sym == "quarter", half=sym == "half", rebar=self.layout(),
+                            grading_ratio=c["grading_ratio"], max_cell_ratio=c["max_cell_ratio"],
+                            fine_radius=(c["fine_radius"] if c["fine_radius"] is not None
+                                         else 1.5 * c["projectile_diameter"]))
                 proj = dict(mass=c["projectile_mass"], density=c["projectile_density"],
                             diameter=c["projectile_diameter"], nose_length=c["nose_length"],
                             tip_diameter=self.tip(c), circumferential_cells=c["circumferential_cells"],
@@ -458,7 +487,7 @@ class Penetration(Scene):
             centre = self.distance_to_flight_line(X[top_quads].mean(axis=1))
             top_quads = top_quads[centre <= radius]
         fields = dict(friction=c["friction"], soft=1, sofscl=c["sofscl"], slave_thickness=0.0,
-                      ignore=int(c["contact_ignore"]))
+                      ignore=int(c["contact_ignore"]), particle_thickness=c["particle_thickness"])
         if c["contact_two_way"]:
             fields.update(symmetric=True, slave_quads=top_quads)
         if c["erosion"] != "none":
