@@ -120,7 +120,7 @@ def main(argv=None) -> int:
         from fecrk.materials import kcc_batch
         from fecrk.materials.kcc import KCCConcrete
         kw = np.zeros(kcc_batch.KCC_ROWS * nb)
-        prm = tuple(float(x) for x in KCCConcrete.from_fc(39.9e6).params)     # UniTuple, as the batch passes it
+        prm = KCCConcrete.from_fc(39.9e6).params     # the parameter array, as the batch passes it
         phases["_screen_lanes"] = (kcc_batch._screen_lanes, (kw, nb, prm))
         phases["_setup_lanes"] = (kcc_batch._setup_lanes, (kw, nb, prm))
         phases["_kcc_rows_in"] = (hex_fe._kcc_rows_in, (w, nb))

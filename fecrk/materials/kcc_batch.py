@@ -19,9 +19,9 @@ The batch works in its own region of the FE scratch, :data:`KCC_ROWS` rows of :d
 lane: the stress (in/out), the strain increment, the cell length, the failed flag, the modulus (out), the
 history values the screen needs, the elastic flag and the values the returns need. The FE loop copies its
 rows in and out
-(:mod:`fecrk.elements.hex_fe`, ``materials_batch``). The SIMD loop gets the parameters as a tuple (values,
-not memory: loads from an array it also stores to would be "unsafe dependent memory operations" to LLVM's
-vectoriser) and every table lookup unrolled by hand with constant indices (an inner loop, or a tuple
+(:mod:`fecrk.elements.hex_fe`, ``materials_batch``). The SIMD loop reads the parameters as a tuple built
+before the loop (values, not memory: loads from an array inside a loop that also stores to an array would be
+"unsafe dependent memory operations" to LLVM's vectoriser) and every table lookup unrolled by hand with constant indices (an inner loop, or a tuple
 index that is not a constant, keeps it scalar). Rate effects need the DIF at the trial pressure (a power
 law of the strain rate): such parameter sets take the point-by-point update (:func:`batch_ready`).
 """
@@ -284,10 +284,15 @@ def _surfaces_lanes(prm, ps, psi):
 
 
 @simd_batch
-def _screen_lanes(kw, nb, prm):
+def _screen_lanes(kw, nb, params):
     """SIMD: the elastic screen of :func:`fecrk.materials.kcc.kcc_update` (rate effects off: rf = 1) in every
     lane; a lane that passes gets the elastic stress and modulus, the others keep them. Every lane gets the
-    screen's values (new eps_v and eps_v_min, trial deviator in the KB_E rows, KB_P_TR ... KB_YR)."""
+    screen's values (new eps_v and eps_v_min, trial deviator in the KB_E rows, KB_P_TR ... KB_YR).
+
+    ``params`` is the part's parameter array; its values are read into a tuple before the lane loop (see the
+    module docstring: values, not memory, in the loop; built here rather than by the caller, whose tuple of
+    N_PARAMS doubles was passed as as many arguments, on the stack)."""
+    prm = to_fixed_tuple(params, N_PARAMS)
     nu = prm[P_NU]
     ft = prm[P_FT]
     lam_m = prm[P_LAMBDA_M]
@@ -430,9 +435,11 @@ def _failure_slope_lanes(prm, ps, psi, eta, hardening, cos_t, b_value, wr):
 
 
 @simd_batch
-def _setup_lanes(kw, nb, prm):
+def _setup_lanes(kw, nb, params):
     """SIMD: the rest of :func:`fecrk.materials.kcc._return_setup` after the Lode angle (in KB_COS): r'(theta,
-    psi) and the analytic dy/dp in every lane, same arithmetic by selects (rf = 1)."""
+    psi) and the analytic dy/dp in every lane, same arithmetic by selects (rf = 1); ``params`` as in
+    :func:`_screen_lanes`."""
+    prm = to_fixed_tuple(params, N_PARAMS)
     ft = prm[P_FT]
     lam_m = prm[P_LAMBDA_M]
     for c in range(nb):
@@ -485,8 +492,7 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
         _set(kw, KB_EPS_MIN, c, history[p, H_EPS_V_MIN])
         _set(kw, KB_LAM, c, history[p, H_LAMBDA])
         _set(kw, KB_CRACKED, c, 1.0 if history[p, H_CRACK] > 0.0 or history[p, H_CRACK_MAX] > 0.0 else 0.0)
-    prm = to_fixed_tuple(params, N_PARAMS)
-    _screen_lanes(kw, nb, prm)
+    _screen_lanes(kw, nb, params)
     returns = 0
     for c in range(nb):
         if _get(kw, KB_ELASTIC, c) == 0.0 and _get(kw, KB_KFAIL, c) == 0.0 and _get(kw, KB_CRACKED, c) == 0.0:
@@ -501,7 +507,7 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
             _set(kw, KB_COS, c, _lode_angle_cos(_get(kw, KB_E, c), _get(kw, KB_E + 1, c), _get(kw, KB_E + 2, c),
                                                 _get(kw, KB_E + 3, c), _get(kw, KB_E + 4, c), _get(kw, KB_E + 5, c),
                                                 _get(kw, KB_J2, c), _get(kw, KB_P_TR, c), params[P_FT]))
-        _setup_lanes(kw, nb, prm)
+        _setup_lanes(kw, nb, params)
     lam_m = params[P_LAMBDA_M]
     for c in range(nb):
         if _get(kw, KB_KFAIL, c) != 0.0:
