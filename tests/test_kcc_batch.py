@@ -116,3 +116,27 @@ def test_batch_update_follows_cracked_points_bit_for_bit(material, states):
         assert np.array_equal(out_m.view(np.int64), ref_m.view(np.int64))
     # both kinds of cracked lanes were exercised: open cracks and closed ones that may re-open
     assert seen_open > 100 and seen_closed > 100
+
+
+def test_batch_update_of_undamaged_batches_bit_for_bit(material, states):
+    """Batches whose lanes are all undamaged and in the EOS table's first segment take the lean screen
+    (kcc_batch._screen_lanes_lean): elastic lanes and returning ones (hardening, KB_YR unused) as kcc_update."""
+    stress, history, deps = states
+    lam = history[:, kb.H_LAMBDA]
+    fresh = np.nonzero((lam == 0.0) & (history[:, kb.H_CRACK_MAX] == 0.0)
+                       & (history[:, kb.H_EPS_V_MIN] > material.params[kb.P_EOS_EPS + 1] * 0.5))[0]
+    assert fresh.size >= 150
+    s, h = stress[fresh].copy(), history[fresh].copy()
+    d = deps[fresh] * 0.5                        # stays in the first EOS segment; some lanes yield
+    dt, length = 1e-6, 0.02
+    ref_s, ref_h = s.copy(), h.copy()
+    ref_m = np.array([kcc_update(material.params, ref_s[i], ref_h[i], d[i], dt, length) for i in range(len(d))])
+    out_s, out_h, out_m, screened = _batch_run(material.params, s, h, d, dt, length)
+    # the batches qualify for the lean screen (the check of kcc_batch_update, in numpy), and both kinds of lanes
+    eps = (h[:, kb.H_EPS_V] + (d[:, 0] + d[:, 1] + d[:, 2])) - h[:, kb.H_EPS_V_PL]
+    first = np.minimum(eps, h[:, kb.H_EPS_V_MIN]) >= material.params[kb.P_EOS_EPS + 1]
+    assert first.mean() > 0.95
+    assert 0.05 < screened.mean() < 0.95
+    assert np.array_equal(out_s.view(np.int64), ref_s.view(np.int64))
+    assert np.array_equal(out_h.view(np.int64), ref_h.view(np.int64))
+    assert np.array_equal(out_m.view(np.int64), ref_m.view(np.int64))

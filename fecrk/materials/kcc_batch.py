@@ -164,6 +164,25 @@ def _eos_lanes(prm, eps, eps_min):
 
 
 @numba.njit(cache=True, inline="always")
+def _eos_first_lanes(prm, eps, eps_min):
+    """:func:`_eos_lanes` when the most compacted strain lies in the table's first segment (eps_min >= its
+    second strain): the same arithmetic on segment 0, without the selects."""
+    if eps < eps_min:
+        eps_min = eps
+    ea = prm[P_EOS_EPS]
+    eb = prm[P_EOS_EPS + 1]
+    pa = prm[P_EOS_P]
+    pb = prm[P_EOS_P + 1]
+    ka = prm[P_EOS_K]
+    kb = prm[P_EOS_K + 1]
+    t = (eps_min - ea) / (eb - ea)
+    p_load = pa + t * (pb - pa)
+    t = 1.0 if t > 1.0 else t
+    kmod = ka + t * (kb - ka)
+    return p_load - kmod * (eps - eps_min), kmod, eps_min
+
+
+@numba.njit(cache=True, inline="always")
 def _eta_lanes(prm, lam):
     """:func:`fecrk.materials.kcc._eta_of_lambda` with the segment chosen by selects (same arithmetic)."""
     la = 0.0
@@ -283,6 +302,23 @@ def _surfaces_lanes(prm, ps, psi):
     return ym, yy, yr
 
 
+@numba.njit(cache=True, inline="always")
+def _surfaces_my_lanes(prm, ps, psi):
+    """(ym, yy) of :func:`_surfaces_lanes` (same arithmetic), without the residual surface."""
+    fc = prm[P_FC]
+    ft = prm[P_FT]
+    fyc = prm[P_FYC]
+    m_hi = prm[P_A0] + ps / (prm[P_A1] + prm[P_A2] * ps)
+    m_mid = 1.5 * (ps + ft) / psi
+    m_lo = _pos(3.0 * (ps + ft))
+    ym = m_hi if ps >= fc / 3.0 else (m_mid if ps >= 0.0 else m_lo)
+    y_hi = prm[P_A0Y] + ps / (prm[P_A1Y] + prm[P_A2Y] * ps)
+    y_mid = 1.35 * ft + 3.0 * ps * (1.0 - 1.35 * ft / fyc)
+    y_lo = _pos(1.35 * (ps + ft))
+    yy = y_hi if ps >= fyc / 3.0 else (y_mid if ps >= 0.0 else y_lo)
+    return ym, yy
+
+
 @simd_batch
 def _screen_lanes(kw, nb, params):
     """SIMD: the elastic screen of :func:`fecrk.materials.kcc.kcc_update` (rate effects off: rf = 1) in every
@@ -366,6 +402,85 @@ def _screen_lanes(kw, nb, params):
         _set(kw, KB_YM, c, ym)
         _set(kw, KB_YY, c, yy)
         _set(kw, KB_YR, c, yr)
+
+
+@simd_batch
+def _screen_lanes_lean(kw, nb, params):
+    """:func:`_screen_lanes` of a batch whose lanes are all undamaged (lambda <= the damage table's first lambda,
+    below lambda_m) and whose trial EOS states lie in the table's first segment (:func:`kcc_batch_update` checks
+    it with the screen's own arithmetic): eta is the table's first eta, every lane hardens, the EOS is segment
+    0's, and the residual surface is not needed (a hardening point's return does not read it: KB_YR is 0). The
+    same arithmetic without the selects that cannot be chosen, so the same bits."""
+    prm = to_fixed_tuple(params, N_PARAMS)
+    nu = prm[P_NU]
+    ft = prm[P_FT]
+    for c in range(nb):
+        d0 = _get(kw, KB_E, c)
+        d1 = _get(kw, KB_E + 1, c)
+        d2 = _get(kw, KB_E + 2, c)
+        d3 = _get(kw, KB_E + 3, c)
+        d4 = _get(kw, KB_E + 4, c)
+        d5 = _get(kw, KB_E + 5, c)
+        r0 = _get(kw, KB_S, c)
+        r1 = _get(kw, KB_S + 1, c)
+        r2 = _get(kw, KB_S + 2, c)
+        r3 = _get(kw, KB_S + 3, c)
+        r4 = _get(kw, KB_S + 4, c)
+        r5 = _get(kw, KB_S + 5, c)
+        eps_v_old = _get(kw, KB_EPS_V, c)
+        eps_min_old = _get(kw, KB_EPS_MIN, c)
+        mod_old = _get(kw, KB_MOD, c)
+        # kcc_update up to its screen, with rf = 1 (p / 1 and 1 * y are exact)
+        tr = d0 + d1 + d2
+        eps_v = eps_v_old + tr
+        p_tr, kmod, eps_min = _eos_first_lanes(prm, eps_v - _get(kw, KB_EPS_PL, c), eps_min_old)
+        g = 1.5 * kmod * (1.0 - 2.0 * nu) / (1.0 + nu)
+        two_g = 2.0 * g
+        p_old = -(r0 + r1 + r2) / 3.0
+        m = tr / 3.0
+        s0 = r0 + p_old + two_g * (d0 - m)
+        s1 = r1 + p_old + two_g * (d1 - m)
+        s2 = r2 + p_old + two_g * (d2 - m)
+        s3 = r3 + two_g * d3
+        s4 = r4 + two_g * d4
+        s5 = r5 + two_g * d5
+        j2 = 0.5 * (s0 * s0 + s1 * s1 + s2 * s2) + s3 * s3 + s4 * s4 + s5 * s5
+        q_tr = math.sqrt(3.0 * j2)
+        eta0 = prm[P_ETA]
+        p_cut = -ft
+        psi = _psi_lanes(prm, p_tr)
+        ym, yy = _surfaces_my_lanes(prm, p_tr, psi)
+        y1 = yy + eta0 * (ym - yy)
+        r_min = 1.0 if psi >= 1.0 else psi * (1.0 - 1e-12)
+        # a failed lane keeps its inputs, as the point-by-point loop skips it; a cracked one too, for kcc_update
+        cracked = _get(kw, KB_CRACKED, c) != 0.0
+        elastic = p_tr >= p_cut and q_tr <= r_min * y1 and _get(kw, KB_KFAIL, c) == 0.0 and not cracked
+        # the elastic result (scale 1, p = p_tr), or the inputs kept for the point-by-point update
+        _set(kw, KB_S, c, s0 - p_tr if elastic else r0)
+        _set(kw, KB_S + 1, c, s1 - p_tr if elastic else r1)
+        _set(kw, KB_S + 2, c, s2 - p_tr if elastic else r2)
+        _set(kw, KB_S + 3, c, s3 if elastic else r3)
+        _set(kw, KB_S + 4, c, s4 if elastic else r4)
+        _set(kw, KB_S + 5, c, s5 if elastic else r5)
+        _set(kw, KB_MOD, c, kmod + 4.0 * g / 3.0 if elastic else mod_old)
+        _set(kw, KB_EPS_V, c, eps_v)
+        _set(kw, KB_EPS_MIN, c, eps_min)
+        _set(kw, KB_ELASTIC, c, 1.0 if elastic else 0.0)
+        _set(kw, KB_E, c, d0 if cracked else s0)
+        _set(kw, KB_E + 1, c, d1 if cracked else s1)
+        _set(kw, KB_E + 2, c, d2 if cracked else s2)
+        _set(kw, KB_E + 3, c, d3 if cracked else s3)
+        _set(kw, KB_E + 4, c, d4 if cracked else s4)
+        _set(kw, KB_E + 5, c, d5 if cracked else s5)
+        _set(kw, KB_P_TR, c, p_tr)
+        _set(kw, KB_KMOD, c, kmod)
+        _set(kw, KB_J2, c, j2)
+        _set(kw, KB_Q_TR, c, q_tr)
+        _set(kw, KB_ETA, c, eta0)
+        _set(kw, KB_PSI, c, psi)
+        _set(kw, KB_YM, c, ym)
+        _set(kw, KB_YY, c, yy)
+        _set(kw, KB_YR, c, 0.0)
 
 
 @numba.njit(cache=True, inline="always")
@@ -485,14 +600,32 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
         sbuf: 6 doubles, the stress handed to :func:`kcc_return` (or :func:`kcc_update`); dbuf: 6 doubles, the
         strain increment handed to :func:`kcc_update` (a cracked lane's).
     """
+    # lean: every lane undamaged and its trial EOS state in the table's first segment (the screen's own
+    # arithmetic of eps_v - eps_pl and its eps_min, so the check is exact): _screen_lanes_lean
+    lam_first = params[P_LAM]
+    lam_m = params[P_LAMBDA_M]
+    eps_second = params[P_EOS_EPS + 1]
+    lean = True
     for c in range(nb):
         p = points[k0 + c]
-        _set(kw, KB_EPS_V, c, history[p, H_EPS_V])
-        _set(kw, KB_EPS_PL, c, history[p, H_EPS_V_PL])
-        _set(kw, KB_EPS_MIN, c, history[p, H_EPS_V_MIN])
-        _set(kw, KB_LAM, c, history[p, H_LAMBDA])
+        eps_v_old = history[p, H_EPS_V]
+        eps_pl = history[p, H_EPS_V_PL]
+        eps_min = history[p, H_EPS_V_MIN]
+        lam = history[p, H_LAMBDA]
+        _set(kw, KB_EPS_V, c, eps_v_old)
+        _set(kw, KB_EPS_PL, c, eps_pl)
+        _set(kw, KB_EPS_MIN, c, eps_min)
+        _set(kw, KB_LAM, c, lam)
         _set(kw, KB_CRACKED, c, 1.0 if history[p, H_CRACK] > 0.0 or history[p, H_CRACK_MAX] > 0.0 else 0.0)
-    _screen_lanes(kw, nb, params)
+        eps = (eps_v_old + (_get(kw, KB_E, c) + _get(kw, KB_E + 1, c) + _get(kw, KB_E + 2, c))) - eps_pl
+        if eps < eps_min:
+            eps_min = eps
+        if not (lam <= lam_first and lam < lam_m and eps_min >= eps_second):
+            lean = False
+    if lean:
+        _screen_lanes_lean(kw, nb, params)
+    else:
+        _screen_lanes(kw, nb, params)
     returns = 0
     for c in range(nb):
         if _get(kw, KB_ELASTIC, c) == 0.0 and _get(kw, KB_KFAIL, c) == 0.0 and _get(kw, KB_CRACKED, c) == 0.0:
@@ -508,7 +641,6 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
                                                 _get(kw, KB_E + 3, c), _get(kw, KB_E + 4, c), _get(kw, KB_E + 5, c),
                                                 _get(kw, KB_J2, c), _get(kw, KB_P_TR, c), params[P_FT]))
         _setup_lanes(kw, nb, params)
-    lam_m = params[P_LAMBDA_M]
     for c in range(nb):
         if _get(kw, KB_KFAIL, c) != 0.0:
             continue
