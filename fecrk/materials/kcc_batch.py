@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 
 import numba
-from numba.np.unsafe.ndarray import to_fixed_tuple
 
 from fecrk.jit import simd_batch
 from fecrk.materials import kcc_params as kp
@@ -42,8 +41,9 @@ from fecrk.materials.kcc import (H_CRACK, H_CRACK_MAX, H_DELTA, H_DIF, H_EPS_P, 
                                  P_PSI_S2, P_PSI_S3, P_PSI_S4, P_RATE_ON, P_YIELD_LIN, _lode_angle_cos, _return_setup,
                                  kcc_return, kcc_update)
 
-# _eos_lanes and _eta_lanes unroll the tables by hand
+# _eos_lanes and _eta_lanes unroll the tables by hand, _param_tuple the parameter array
 assert N_EOS == 10 and N_DAMAGE == 13, "kcc_batch unrolls 10-point EOS and 13-point damage tables"
+assert N_PARAMS == 114, "kcc_batch._param_tuple lists the 114 parameters one by one"
 
 #: lanes of a batch (the FE batch size, checked by hex_fe)
 LANES = 8
@@ -75,6 +75,29 @@ KB_WR = KB_COS + 1           # r'(theta, psi) (-), out of _setup_lanes
 KB_DYDP = KB_WR + 1          # analytic dy/dp at the trial state (-), out of _setup_lanes
 #: rows of the batch's scratch region
 KCC_ROWS = KB_DYDP + 1
+
+
+@numba.njit(cache=True, inline="always")
+def _param_tuple(params):
+    """The N_PARAMS values of the parameter array as a tuple, element by element (the loads inline where it is
+    called, and LLVM drops those of unused values). Why not numba's to_fixed_tuple: it compiles to a function
+    call that fills and returns all N_PARAMS doubles through memory; in an elastic batch that call cost as much
+    as the SIMD screen itself (perf, the bench's elastic population)."""
+    return (params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7], params[8],
+            params[9], params[10], params[11], params[12], params[13], params[14], params[15], params[16],
+            params[17], params[18], params[19], params[20], params[21], params[22], params[23], params[24],
+            params[25], params[26], params[27], params[28], params[29], params[30], params[31], params[32],
+            params[33], params[34], params[35], params[36], params[37], params[38], params[39], params[40],
+            params[41], params[42], params[43], params[44], params[45], params[46], params[47], params[48],
+            params[49], params[50], params[51], params[52], params[53], params[54], params[55], params[56],
+            params[57], params[58], params[59], params[60], params[61], params[62], params[63], params[64],
+            params[65], params[66], params[67], params[68], params[69], params[70], params[71], params[72],
+            params[73], params[74], params[75], params[76], params[77], params[78], params[79], params[80],
+            params[81], params[82], params[83], params[84], params[85], params[86], params[87], params[88],
+            params[89], params[90], params[91], params[92], params[93], params[94], params[95], params[96],
+            params[97], params[98], params[99], params[100], params[101], params[102], params[103], params[104],
+            params[105], params[106], params[107], params[108], params[109], params[110], params[111], params[112],
+            params[113])
 
 
 @numba.njit(cache=True, inline="always")
@@ -327,8 +350,8 @@ def _screen_lanes(kw, nb, params):
 
     ``params`` is the part's parameter array; its values are read into a tuple before the lane loop (see the
     module docstring: values, not memory, in the loop; built here rather than by the caller, whose tuple of
-    N_PARAMS doubles was passed as as many arguments, on the stack)."""
-    prm = to_fixed_tuple(params, N_PARAMS)
+    N_PARAMS doubles was passed as as many arguments, on the stack; by :func:`_param_tuple`)."""
+    prm = _param_tuple(params)
     nu = prm[P_NU]
     ft = prm[P_FT]
     lam_m = prm[P_LAMBDA_M]
@@ -411,7 +434,7 @@ def _screen_lanes_lean(kw, nb, params):
     it with the screen's own arithmetic): eta is the table's first eta, every lane hardens, the EOS is segment
     0's, and the residual surface is not needed (a hardening point's return does not read it: KB_YR is 0). The
     same arithmetic without the selects that cannot be chosen, so the same bits."""
-    prm = to_fixed_tuple(params, N_PARAMS)
+    prm = _param_tuple(params)
     nu = prm[P_NU]
     ft = prm[P_FT]
     for c in range(nb):
@@ -554,7 +577,7 @@ def _setup_lanes(kw, nb, params):
     """SIMD: the rest of :func:`fecrk.materials.kcc._return_setup` after the Lode angle (in KB_COS): r'(theta,
     psi) and the analytic dy/dp in every lane, same arithmetic by selects (rf = 1); ``params`` as in
     :func:`_screen_lanes`."""
-    prm = to_fixed_tuple(params, N_PARAMS)
+    prm = _param_tuple(params)
     ft = prm[P_FT]
     lam_m = prm[P_LAMBDA_M]
     for c in range(nb):
