@@ -609,9 +609,13 @@ def batch_ready(points, k0, nb, point_part, kinds, params, kind_kcc):
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
     """K&C update of the batch's lanes: the elastic screen in SIMD, :func:`kcc_return` for the others.
+
+    Compiled without numba's reference counting (it allocates nothing; the history row views it hands to
+    kcc_return / kcc_update live within the call): its array arguments cost no atomic incref / decref pair
+    per batch (perf of the bench's elastic population: NRT_incref and NRT_decref took 4 % of the step).
 
     Args:
         kw: the batch's region (:data:`KCC_ROWS` x :data:`LANES` doubles) with the lane rows KB_S, KB_E,
