@@ -74,6 +74,26 @@ _DBUF = _SBUF + 6          # 6: strain increment handed to the material
 SCRATCH_SIZE = _DBUF + 6
 
 
+@numba.njit(cache=True, inline="always")
+def nodal_gradient(values, derivatives, q):
+    """``sum_n values[n, i] derivatives[q, n, j]`` as a row-major 9-tuple: the gradient at point ``q`` of the
+    field with nodal ``values`` (8, 3) (dx/dxi from coordinates and dN/dxi, or L from velocities and grad N)."""
+    g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
+    for n in range(8):
+        a, b, c = derivatives[q, n, 0], derivatives[q, n, 1], derivatives[q, n, 2]
+        u0, u1, u2 = values[n, 0], values[n, 1], values[n, 2]
+        g00 += u0 * a
+        g01 += u0 * b
+        g02 += u0 * c
+        g10 += u1 * a
+        g11 += u1 * b
+        g12 += u1 * c
+        g20 += u2 * a
+        g21 += u2 * b
+        g22 += u2 * c
+    return g00, g01, g02, g10, g11, g12, g20, g21, g22
+
+
 @numba.njit(cache=True)
 def gauss_gradients(xe, dshape, grad, det):
     """``grad N_I`` at the eight Gauss points of the cell with node coordinates ``xe`` (8, 3) (1/m) into
@@ -81,19 +101,7 @@ def gauss_gradients(xe, dshape, grad, det):
     determinant (the cell is inverted at a Gauss point when it is <= 0)."""
     dmin = np.inf
     for q in range(8):
-        j00 = j01 = j02 = j10 = j11 = j12 = j20 = j21 = j22 = 0.0
-        for n in range(8):
-            a, b, c = dshape[q, n, 0], dshape[q, n, 1], dshape[q, n, 2]
-            x0, x1, x2 = xe[n, 0], xe[n, 1], xe[n, 2]
-            j00 += x0 * a
-            j01 += x0 * b
-            j02 += x0 * c
-            j10 += x1 * a
-            j11 += x1 * b
-            j12 += x1 * c
-            j20 += x2 * a
-            j21 += x2 * b
-            j22 += x2 * c
+        j00, j01, j02, j10, j11, j12, j20, j21, j22 = nodal_gradient(xe, dshape, q)
         c00 = j11 * j22 - j12 * j21
         c01 = j12 * j20 - j10 * j22
         c02 = j10 * j21 - j11 * j20
@@ -175,19 +183,7 @@ def selective_forces(points, geometry, state, gauss_state, materials, controls, 
             elem_length = cbrt_s(vol_mid)
             modulus_max = 0.0
             for g in range(8):
-                l00 = l01 = l02 = l10 = l11 = l12 = l20 = l21 = l22 = 0.0
-                for n in range(8):
-                    a, b, c = grad[g, n, 0], grad[g, n, 1], grad[g, n, 2]
-                    u0, u1, u2 = vv[n, 0], vv[n, 1], vv[n, 2]
-                    l00 += u0 * a
-                    l01 += u0 * b
-                    l02 += u0 * c
-                    l10 += u1 * a
-                    l11 += u1 * b
-                    l12 += u1 * c
-                    l20 += u2 * a
-                    l21 += u2 * b
-                    l22 += u2 * c
+                l00, l01, l02, l10, l11, l12, l20, l21, l22 = nodal_gradient(vv, grad, g)
                 shift = (tr_bar - (l00 + l11 + l22)) / 3.0     # replace the point's dilatation by the mean
                 rs = rotate_stress_t(g_stress[r, g, 0], g_stress[r, g, 1], g_stress[r, g, 2], g_stress[r, g, 3],
                                      g_stress[r, g, 4], g_stress[r, g, 5], 0.5 * (l21 - l12) * dt,
