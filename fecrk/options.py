@@ -21,7 +21,7 @@ import numpy as np
 INT64_MIN, INT64_MAX = -2 ** 63, 2 ** 63 - 1
 
 METHODS = ("fe", "rk", "coupled")
-RK_INTEGRATIONS = ("gauss", "vci")
+RK_INTEGRATIONS = ("gauss", "vci", "selective")
 HOURGLASS_FORMS = ("viscous", "stiffness")
 INTEGRATIONS = ("reduced", "selective")
 
@@ -195,7 +195,8 @@ DECLARATIONS = (
     O("max_steps", 50_000_000, int, 1, np.inf, help="hard cap on the number of steps", restart=True),
     O("rk_support", 1.01, float, 1.0, 3.0, help="normalised RK support s (rk and coupled methods)"),
     O("rk_integration", "gauss", str, choices=RK_INTEGRATIONS,
-      help="RK quadrature: the paper's one-point Gauss, or variationally consistent (vci, serial only)"),
+      help="RK quadrature: the paper's one-point Gauss, variationally consistent (vci, serial only), or "
+           "selective: eight Gauss rows per point with the mean dilatation and no hourglass control"),
     O("trigger_variable", "delta", str,
       help="coupled: the history variable (or pressure, von_mises) whose value converts a point"),
     O("trigger_threshold", 1.995, float, 0.0, np.inf, open_low=True,

@@ -60,6 +60,8 @@ class PointState:
             self.params[k, : p.material.params.size] = p.material.params
         self.density = np.array([p.material.density for p in self.parts])
         self.fe_points = np.arange(num_points, dtype=np.int64)
+        # 2 x 2 x 2 Gauss-point state of selectively integrated cells (FE or RK), made on first use
+        self.gauss = None
         if np.any(self.part < 0):
             missing = np.flatnonzero(self.part < 0)
             raise ValueError(f"{missing.size} cells belong to no part (first: cell {missing[0]}); "
@@ -98,16 +100,110 @@ class PointState:
             fields[name] = self.history_column(name)[:, None]
         return fields
 
+    def gauss_points(self) -> "GaussState":
+        """The Gauss-point state of the selectively integrated cells (made empty on first call)."""
+        if self.gauss is None:
+            self.gauss = GaussState(self)
+        return self.gauss
+
     def arrays(self) -> dict:
-        """Everything needed to restart, by name."""
-        return {"stress": self.stress, "history": self.history, "wave_modulus": self.wave_modulus,
-                "volume": self.volume, "coupling": self.coupling, "dissipation_memory": self.dissipation_memory,
-                "triggered": self.triggered, "spent": self.spent, "eroded": self.eroded}
+        """Everything needed to restart, by name (with the Gauss-point state, when there is one)."""
+        out = {"stress": self.stress, "history": self.history, "wave_modulus": self.wave_modulus,
+               "volume": self.volume, "coupling": self.coupling, "dissipation_memory": self.dissipation_memory,
+               "triggered": self.triggered, "spent": self.spent, "eroded": self.eroded}
+        if self.gauss is not None:
+            out.update(self.gauss.arrays())
+        return out
 
     def restore(self, arrays: dict) -> None:
         for name, value in self.arrays().items():
-            if name in arrays:
+            if name in arrays and not name.startswith(GaussState.PREFIX):
                 value[...] = arrays[name]
+        if GaussState.PREFIX + "cells" in arrays:
+            self.gauss_points().restore(arrays)
+        elif self.gauss is not None and self.gauss.cells.size:
+            raise ValueError("the checkpoint holds no Gauss-point state, but this run integrates cells selectively "
+                             "(integration or selective_radius changed since it was written)")
         if np.any(self.eroded != 0.0):
             # eroded points never come back (the RK family rebuilds its own list from R and the spent flags)
             self.fe_points = self.fe_points[self.eroded[self.fe_points] == 0.0]
+
+
+class GaussState:
+    """Stress, history and wave modulus at the 2 x 2 x 2 Gauss points of the selectively integrated cells,
+    FE (:mod:`fecrk.elements.hex_sri`) and RK (:mod:`fecrk.elements.hex_rk_sri`) alike; a cell's eight
+    points keep their state when it converts from one family to the other.
+
+    Cells are added as they become selective (set-up; RK conversions); a new cell's eight points start from
+    its point state (stress, history, modulus), so adding is neither a jump in stress nor in energy. Rows
+    never move once given, but the arrays may be re-allocated when they grow: kernels take
+    :meth:`kernel_arrays` anew every step.
+
+    Attributes:
+        cells: local cell indices, in the order their rows were given.
+        slot: (num_cells,) row of each cell in the arrays below (-1: not selective).
+        stress: (m, 8, 6) Cauchy stress (Pa); history: (m, 8, nh); modulus: (m, 8) (Pa).
+    """
+
+    PREFIX = "selective_"
+
+    def __init__(self, point_state: PointState):
+        self.point_state = point_state
+        n, nh = point_state.history.shape
+        self.slot = np.full(n, -1, dtype=np.int64)
+        self.cells = np.zeros(0, dtype=np.int64)
+        self._size = 0
+        self.stress = np.zeros((0, 8, 6))
+        self.history = np.zeros((0, 8, nh))
+        self.modulus = np.zeros((0, 8))
+
+    def add(self, cells) -> int:
+        """Give rows to the ``cells`` that have none (their eight points start from the point state);
+        returns how many were added."""
+        cells = np.unique(np.asarray(cells, dtype=np.int64))
+        new = cells[self.slot[cells] < 0]
+        if new.size == 0:
+            return 0
+        m = self._size + new.size
+        if m > self.stress.shape[0]:
+            capacity = max(m, int(1.5 * self.stress.shape[0]))     # amortised growth: conversions come in waves
+            for name in ("stress", "history", "modulus"):
+                old = getattr(self, name)
+                grown = np.zeros((capacity,) + old.shape[1:])
+                grown[:self._size] = old[:self._size]
+                setattr(self, name, grown)
+        rows = np.arange(self._size, m)
+        ps = self.point_state
+        self.stress[rows] = ps.stress[new][:, None, :]
+        self.history[rows] = ps.history[new][:, None, :]
+        self.modulus[rows] = ps.wave_modulus[new][:, None]
+        self.slot[new] = rows
+        self.cells = np.concatenate([self.cells, new])
+        self._size = m
+        return int(new.size)
+
+    def kernel_arrays(self) -> tuple:
+        """(slot, stress, history, modulus) as the selective kernels take them."""
+        return (self.slot, self.stress, self.history, self.modulus)
+
+    def arrays(self) -> dict:
+        m = self._size
+        return {self.PREFIX + "cells": self.cells, self.PREFIX + "stress": self.stress[:m],
+                self.PREFIX + "history": self.history[:m], self.PREFIX + "modulus": self.modulus[:m]}
+
+    def restore(self, arrays: dict) -> None:
+        """Take the checkpoint's rows; it must hold every cell that has a row already (the set-up's)."""
+        cells = np.asarray(arrays[self.PREFIX + "cells"], dtype=np.int64)
+        have = np.zeros(self.slot.size, dtype=bool)
+        have[cells] = True
+        if not have[self.cells].all():
+            raise ValueError("the checkpoint does not hold the Gauss-point state of the same selectively "
+                             "integrated cells (integration or selective_radius changed since it was written)")
+        self.slot[:] = -1
+        self.slot[cells] = np.arange(cells.size)
+        self.cells = cells.copy()
+        self._size = cells.size
+        self.stress = np.array(arrays[self.PREFIX + "stress"], dtype=np.float64).reshape(cells.size, 8, 6)
+        self.history = np.array(arrays[self.PREFIX + "history"], dtype=np.float64).reshape(
+            cells.size, 8, self.history.shape[2])
+        self.modulus = np.array(arrays[self.PREFIX + "modulus"], dtype=np.float64).reshape(cells.size, 8)

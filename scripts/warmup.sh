@@ -5,7 +5,7 @@
 #      selectively integrated cell (wave-bar, integration = selective);
 #   2. the RK kernels alone (scripts/warmup_rk.py: a free block, so method = rk leaves no FE point), then,
 #      once process 1 has cached the FE loop, K&C and the coupling (a tiny coupled uuc run past the peak,
-#      with the trigger at delta = 1, so points convert at the peak).
+#      with the trigger at delta = 1, so points convert at the peak), and the same with selective RK points.
 # Usage: scripts/warmup.sh PYTHON OUTDIR
 set -u
 PY=${1:-.venv/bin/python}
@@ -26,7 +26,9 @@ fe=$!
   # wait for process 1's FE loop (or its end, if it failed) instead of compiling the FE loop a second time
   while [ ! -e "$OUT/fe-loop.cached" ] && kill -0 $fe 2>/dev/null; do sleep 1; done &&
   "$PY" -m fecrk.cli run uuc --out "$OUT/kcc" --overwrite --set cells=4 --set final_strain=0.006 \
-      --set trigger_threshold=1.0 --set progress_interval=0
+      --set trigger_threshold=1.0 --set progress_interval=0 &&
+  "$PY" -m fecrk.cli run uuc --out "$OUT/kcc-selective" --overwrite --set cells=4 --set final_strain=0.006 \
+      --set trigger_threshold=1.0 --set rk_integration=selective --set hourglass=0 --set progress_interval=0
 ) > "$OUT.kcc.log" 2>&1 &
 kcc=$!
 status=0

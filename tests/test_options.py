@@ -105,7 +105,7 @@ def test_ranges_kept_from_the_old_validate():
     assert text["threads"] == "[1, 256]" and text["energy_error_limit"] == "(0, inf)" and text["rk_support"] == "[1, 3]"
     assert text["dt_fixed"] == "(0, inf) s or None" and text["max_steps"] == "[1, inf)"
     assert text["history_interval"] == text["field_interval"] == text["checkpoint_interval"] == "[0, inf) s or None"
-    assert text["method"] == "{fe, rk, coupled}" and text["rk_integration"] == "{gauss, vci}"
+    assert text["method"] == "{fe, rk, coupled}" and text["rk_integration"] == "{gauss, vci, selective}"
     assert text["blend_inner"] == text["blend_outer"] == "[0, 100]" and text["trigger_threshold"] == "(0, inf)"
 
 

@@ -171,14 +171,16 @@ def bench_fe(cells: int = 40, threads=(1, 2), repeat: int = 5) -> dict:
     # The selectively reduced cell (integration = selective) on the same state, alternating with the one-point
     # batch so that both see the same machine
     from fecrk.elements import hex_sri
-    gauss = hex_sri.SelectiveState(s.state, np.arange(n_cells))
+    from fecrk.state import GaussState
+    gauss = GaussState(s.state)
+    gauss.add(np.arange(n_cells))
     sri_scratch = np.empty(hex_sri.SCRATCH_SIZE)
     sri_controls = (dt, o.bulk_quadratic, o.bulk_linear)
     stress0, history0, memory0 = st[0].copy(), st[1].copy(), st[5].copy()
 
     def sri_call():
         s.force[:] = 0.0
-        hex_sri.selective_forces(s.state.fe_points, geometry, st, gauss.kernel_tuple(), mats, sri_controls, s.force,
+        hex_sri.selective_forces(s.state.fe_points, geometry, st, gauss.kernel_arrays() + (hex_sri.SHAPE_DERIVATIVES,), mats, sri_controls, s.force,
                                  sri_scratch)
 
     def one_call():

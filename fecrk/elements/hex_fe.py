@@ -911,13 +911,15 @@ class HexFE(ForceContributor):
         self.selective = None
         self._split_of = None             # the FE points the one-point / selective split was made for
 
-    def use_selective(self, gauss_state, kernel, scratch_size: int):
-        """Integrate the cells of ``gauss_state`` (:class:`fecrk.elements.hex_sri.SelectiveState`) with
+    def use_selective(self, cells, kernel, scratch_size: int, shape_derivatives):
+        """Integrate ``cells`` (their Gauss points in ``state.gauss``, :class:`fecrk.state.GaussState`) with
         ``kernel`` (:func:`fecrk.elements.hex_sri.selective_forces`) instead of the one-point batch. They stay
         FE points: they convert and erode as one point (the cell means)."""
-        self.selective = gauss_state
+        self.selective = np.zeros(self.mesh.num_cells, dtype=bool)
+        self.selective[cells] = True
         self._sri_kernel = StepKernel(kernel)
         self._sri_scratch = np.empty(scratch_size)
+        self._sri_shape = shape_derivatives
 
     def setup(self, nodes, ledger):
         super().setup(nodes, ledger)
@@ -958,7 +960,7 @@ class HexFE(ForceContributor):
                 return result
         if selective is not None and selective.shape[0]:
             out = self._sri_kernel(selective, (self.mesh.cells, nodes.x, nodes.v), s.kernel_tuple(),
-                                   self.selective.kernel_tuple(), s.materials(),
+                                   s.gauss.kernel_arrays() + (self._sri_shape,), s.materials(),
                                    (float(dt), self.bulk_quadratic, self.bulk_linear), nodes.f_int,
                                    self._sri_scratch)
             step[self._k_int] += out[0]
@@ -970,7 +972,7 @@ class HexFE(ForceContributor):
     def _split(self, points):
         """The FE points as (one-point, selective) index arrays, rebuilt when the FE points change."""
         if self._split_of is not points:
-            mask = self.selective.mask[points]
+            mask = self.selective[points]
             self._split_pair = (points[~mask], points[mask])
             self._split_of = points
         return self._split_pair
@@ -1007,20 +1009,15 @@ class HexFE(ForceContributor):
         return self.state.cell_fields()
 
     def checkpoint(self):
-        arrays = dict(self.state.arrays())
-        if self.selective is not None:
-            arrays.update(self.selective.arrays())
-        return arrays, {}
+        return dict(self.state.arrays()), {}
 
     def restore(self, arrays, meta):
         self.state.restore(arrays)
-        if self.selective is not None:
-            self.selective.restore(arrays)
 
     def summary(self):
         comm, s = self.mesh.comm, self.state
         out = {"rk_points": comm.allreduce(int(np.count_nonzero(s.coupling > 0.0))),
                "points_converted": comm.allreduce(int(np.count_nonzero(s.triggered > 0.0)))}
         if self.selective is not None:
-            out["selective_cells"] = comm.allreduce(int(self.selective.cells.size))
+            out["selective_cells"] = comm.allreduce(int(np.count_nonzero(self.selective)))
         return out

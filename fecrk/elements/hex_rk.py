@@ -875,8 +875,9 @@ def fe_row(X_cell):
 
 
 @numba.njit(cache=True)
-def _blend_into(fe_nodes, fe_dN, rk_nodes, rk_psi, rk_dpsi, R, out_nodes, out_psi, out_dpsi):
-    """Union row ``(1 - R) FE + R RK`` written into the out arrays; returns its length."""
+def _blend_into(fe_nodes, fe_N, fe_dN, rk_nodes, rk_psi, rk_dpsi, R, out_nodes, out_psi, out_dpsi):
+    """Union row ``(1 - R) FE + R RK`` written into the out arrays (FE values ``fe_N``, derivatives ``fe_dN``);
+    returns its length."""
     n = 0
     if R > 0.0:
         for m in range(rk_nodes.shape[0]):
@@ -896,12 +897,12 @@ def _blend_into(fe_nodes, fe_dN, rk_nodes, rk_psi, rk_dpsi, R, out_nodes, out_ps
                         break
             if found < 0:
                 out_nodes[n] = fe_nodes[a]
-                out_psi[n] = w * 0.125
+                out_psi[n] = w * fe_N[a]
                 for j in range(3):
                     out_dpsi[n, j] = w * fe_dN[a, j]
                 n += 1
             else:
-                out_psi[found] += w * 0.125
+                out_psi[found] += w * fe_N[a]
                 for j in range(3):
                     out_dpsi[found, j] += w * fe_dN[a, j]
     return n
@@ -925,7 +926,7 @@ def blend_rows(fe_nodes, fe_dN, rk_nodes, rk_psi, rk_dpsi, R):
     nodes = np.empty(size, dtype=np.int64)
     psi = np.empty(size)
     dpsi = np.empty((size, 3))
-    n = _blend_into(fe_nodes, np.ascontiguousarray(fe_dN, dtype=np.float64), rk_nodes,
+    n = _blend_into(fe_nodes, np.full(8, 0.125), np.ascontiguousarray(fe_dN, dtype=np.float64), rk_nodes,
                     np.ascontiguousarray(rk_psi, dtype=np.float64),
                     np.ascontiguousarray(rk_dpsi, dtype=np.float64), float(R), nodes, psi, dpsi)
     return nodes[:n], psi[:n], dpsi[:n]
@@ -938,6 +939,7 @@ def _build_tables(cells, X, points, R, rk_offsets, rk_nodes, rk_psi, rk_dpsi,
     dN = np.empty((8, 3))
     b = np.empty((8, 3))
     fe_nodes = np.empty(8, dtype=np.int64)
+    centroid_N = np.full(8, 0.125)
     for k in range(points.shape[0]):
         p = points[k]
         for a in range(8):
@@ -949,7 +951,7 @@ def _build_tables(cells, X, points, R, rk_offsets, rk_nodes, rk_psi, rk_dpsi,
         r0 = rk_offsets[k]
         r1 = rk_offsets[k + 1]
         o = offsets[k]
-        n = _blend_into(fe_nodes, dN, rk_nodes[r0:r1], rk_psi[r0:r1], rk_dpsi[r0:r1], R[k],
+        n = _blend_into(fe_nodes, centroid_N, dN, rk_nodes[r0:r1], rk_psi[r0:r1], rk_dpsi[r0:r1], R[k],
                         nodes[o:], psi[o:], dpsi[o:])
         if n == ROW8:
             _cell_order(fe_nodes, nodes[o:o + n], psi[o:o + n], dpsi[o:o + n])

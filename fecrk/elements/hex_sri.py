@@ -21,7 +21,8 @@ Cost: eight material updates, eight 3 x 3 inverses per state (mid-step and end-o
 an order of magnitude more than the one-point SIMD batch, so a scene uses it where the flow is (the
 penetration scene's ``selective_radius``). The kernel is scalar (one cell at a time).
 
-State: the Gauss points keep their own stress, history and wave modulus here (:class:`SelectiveState`);
+State: the Gauss points keep their own stress, history and wave modulus in the store's
+:class:`fecrk.state.GaussState` (shared with the RK family's selective points, :mod:`fecrk.elements.hex_rk_sri`);
 after every step the cell's entries of :class:`fecrk.state.PointState` get the volume-weighted means
 (stress, history) and the largest wave modulus, so that output, erosion and FE -> RK conversion see the
 cell as one point (a converted or eroded cell leaves the FE points and its Gauss points are not used
@@ -129,7 +130,8 @@ def selective_forces(points, geometry, state, gauss_state, materials, controls, 
     """The selectively reduced FE loop over ``points`` (cells), scattering nodal forces into ``force`` (N).
 
     Bundles as :func:`fecrk.elements.hex_fe.fe_forces`; ``gauss_state = (slot, gauss_stress (m, 8, 6),
-    gauss_history (m, 8, nh), gauss_modulus (m, 8), dshape (8, 8, 3))`` with ``slot[p]`` the row of cell
+    gauss_history (m, 8, nh), gauss_modulus (m, 8), dshape (8, 8, 3))`` (:meth:`fecrk.state.GaussState.kernel_arrays`
+    and :data:`SHAPE_DERIVATIVES`) with ``slot[p]`` the row of cell
     ``p``; ``controls = (dt (s), bulk_quadratic, bulk_linear)``. Writes the cell means into ``state`` (stress,
     history, wave modulus, volume) and the bulk-viscosity pressure into ``memory[p, 12]``. Returns
     (e_int, e_hourglass = 0, e_bulk (J), dt_min (s), dt_point, fail_point, fail_code) like ``fe_forces``.
@@ -267,46 +269,12 @@ def selective_forces(points, geometry, state, gauss_state, materials, controls, 
     return e_int, 0.0, e_bv, dt_min, dt_point, -1, FAIL_NONE
 
 
-class SelectiveState:
-    """Gauss-point state of the selectively integrated cells: eight stresses, histories and wave moduli per
-    cell, started from the cell's point state.
-
-    Attributes:
-        cells: sorted local cell indices integrated selectively.
-        slot: (num_cells,) row of each cell in the arrays below (-1: one-point cell).
-        stress: (m, 8, 6) Cauchy stress of the Gauss points (Pa); history: (m, 8, nh); modulus: (m, 8) (Pa).
-    """
-
-    def __init__(self, point_state, cells: np.ndarray):
-        self.cells = np.unique(np.asarray(cells, dtype=np.int64))
-        n = point_state.stress.shape[0]
-        self.slot = np.full(n, -1, dtype=np.int64)
-        self.slot[self.cells] = np.arange(self.cells.size)
-        self.mask = self.slot >= 0
-        self.stress = np.repeat(point_state.stress[self.cells][:, None, :], 8, axis=1)
-        self.history = np.repeat(point_state.history[self.cells][:, None, :], 8, axis=1)
-        self.modulus = np.repeat(point_state.wave_modulus[self.cells][:, None], 8, axis=1)
-
-    def kernel_tuple(self):
-        return (self.slot, self.stress, self.history, self.modulus, SHAPE_DERIVATIVES)
-
-    def arrays(self) -> dict:
-        return {"selective_cells": self.cells, "selective_stress": self.stress,
-                "selective_history": self.history, "selective_modulus": self.modulus}
-
-    def restore(self, arrays: dict) -> None:
-        if "selective_cells" not in arrays or not np.array_equal(arrays["selective_cells"], self.cells):
-            raise ValueError("the checkpoint does not hold the Gauss-point state of the same selectively "
-                             "integrated cells (integration or selective_radius changed since it was written)")
-        self.stress[...] = arrays["selective_stress"]
-        self.history[...] = arrays["selective_history"]
-        self.modulus[...] = arrays["selective_modulus"]
-
-
 def attach(fe, model, options) -> None:
     """Give the FE family ``fe`` (:class:`fecrk.elements.hex_fe.HexFE`) its selectively integrated cells:
     every cell with ``integration = selective``, else ``model.selective_cells`` (none by default)."""
     cells = np.arange(model.mesh.num_cells) if options.integration == "selective" else model.selective_cells
     if cells is None or np.asarray(cells).size == 0:
         return
-    fe.use_selective(SelectiveState(fe.state, cells), selective_forces, SCRATCH_SIZE)
+    cells = np.unique(np.asarray(cells, dtype=np.int64))
+    fe.state.gauss_points().add(cells)
+    fe.use_selective(cells, selective_forces, SCRATCH_SIZE, SHAPE_DERIVATIVES)

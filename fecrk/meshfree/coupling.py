@@ -70,6 +70,7 @@ from fecrk.contributors import NO_LIMIT, ForceContributor
 from fecrk.jit import StepKernel
 from fecrk.elements.hex_fe import hourglass_kernel_coefficient
 from fecrk.elements.hex_ops import _corner_det
+from fecrk.elements import hex_rk_sri
 from fecrk.elements.hex_rk import (FAIL_MESSAGES_RK, build_point_tables, cell_centroids, make_rk_scratch,
                                    rk_forces_spending)
 from fecrk.erosion import KIND_PRINCIPAL, reference_gradients, strain_measure
@@ -264,6 +265,8 @@ class HexRK(ForceContributor):
         self.method = o.method
         self.support = o.rk_support
         self.integration = o.rk_integration
+        # rk_integration = selective: eight Gauss rows per point (fecrk.elements.hex_rk_sri), "sites" 8 p + g
+        self.selective = self.integration == "selective"
         self.hourglass = hourglass_kernel_coefficient(o.hourglass, o.hourglass_form)
         self.bulk_quadratic = float(o.bulk_quadratic)
         self.bulk_linear = float(o.bulk_linear)
@@ -284,6 +287,9 @@ class HexRK(ForceContributor):
         self._particles = None
         self._scratch = make_rk_scratch()               # the RK loop's batch scratch, reused every step
         self._kernel = StepKernel(rk_forces_spending)
+        if self.selective:
+            self._scratch = np.empty(hex_rk_sri.SCRATCH_SIZE)
+            self._kernel = StepKernel(hex_rk_sri.rk_selective_forces)
         # spent points (module doc of fecrk.meshfree.coupling): flags live in the store, so a restart keeps them
         self.spend = bool(o.spend) and self.method in ("rk", "coupled")
         self.spent_min_jacobian = float(o.spent_min_jacobian)
@@ -370,18 +376,36 @@ class HexRK(ForceContributor):
         cand = np.flatnonzero(free[md.cells].any(axis=1) & ~self.fe_only)
         if cand.size == 0:
             return 0
+        per = 8 if self.selective else 1
         try:
-            t = build_rk_tables(md.X, self.node_h, self.centroids[cand], self.support)
+            t = build_rk_tables(md.X, self.node_h, self._site_positions(cand), self.support)
         except ValueError:                     # a row that cannot be built: keep those cells FE
             self.fe_only[cand] = True
             return 0
         counts = np.diff(t.offsets)
-        own = counts == 8
-        for k in np.flatnonzero(own):          # set-up only
+        own_rows = counts == 8
+        for k in np.flatnonzero(own_rows):     # set-up only
             row = np.sort(t.nodes[t.offsets[k]:t.offsets[k + 1]])
-            own[k] = np.array_equal(row, np.sort(md.cells[cand[k]]))
+            own_rows[k] = np.array_equal(row, np.sort(md.cells[cand[k // per]]))
+        own = own_rows.reshape(-1, per).all(axis=1)
         self.fe_only[cand[~own]] = True
         return int(own.sum())
+
+    # ---- sites: where the rows are (the centroid of a point, or its eight Gauss points when selective)
+    def _sites(self, points):
+        """Row sites of sorted ``points``: the points themselves, or ``8 p + g`` (sorted too) when selective."""
+        if not self.selective:
+            return points
+        return (8 * np.asarray(points, dtype=np.int64)[:, None] + np.arange(8)).ravel()
+
+    def _site_cells(self, sites):
+        return sites // 8 if self.selective else sites
+
+    def _site_positions(self, points):
+        """Reference positions (m) of the row sites of ``points``, in :meth:`_sites` order."""
+        if not self.selective:
+            return self.centroids[points]
+        return hex_rk_sri.gauss_sites(self.mesh.cells, self.mesh.X, points)[0]
 
     def setup(self, nodes, ledger):
         super().setup(nodes, ledger)
@@ -404,12 +428,20 @@ class HexRK(ForceContributor):
         build = self.points if kept_points is None else np.setdiff1d(self.points, kept_points, assume_unique=True)
         rk_rows = self._rk_rows(md, build)         # collective under MPI, even with no points here
         if self.points.size:
-            fresh = build_point_tables(md.cells, md.X, build, self.R[build], rk_rows) if build.size else None
+            if self.selective:
+                self.store.gauss_points().add(build)         # new points start from their cell's state
+                fresh = (hex_rk_sri.build_gauss_tables(md.cells, md.X, build, self.R[build], rk_rows)
+                         if build.size else None)
+            else:
+                fresh = build_point_tables(md.cells, md.X, build, self.R[build], rk_rows) if build.size else None
             if kept_points is None:
                 self.tables = fresh
             else:
                 old, self.tables = self.tables, None           # the old tables go as soon as they are copied
-                self.tables = merge_tables(self.points, kept_points, kept_rows, old, build, fresh)
+                if self.selective:
+                    kept_rows = (8 * kept_rows[:, None] + np.arange(8)).ravel()
+                self.tables = merge_tables(self._sites(self.points), self._sites(kept_points), kept_rows, old,
+                                           self._sites(build), fresh)
                 del old
             if self.integration == "vci":
                 self._apply_vci()
@@ -439,13 +471,14 @@ class HexRK(ForceContributor):
         cached = getattr(self, "_rk_cache", None)
         if cached is None or self.integration == "vci":
             return
-        keep = (self.R[cached[0]] < 1.0) & (self.store.spent[cached[0]] == 0.0)
+        cells = self._site_cells(cached[0])
+        keep = (self.R[cells] < 1.0) & (self.store.spent[cells] == 0.0)
         if keep.all():
             return
         cached = select_rows(cached, keep)
         self._rk_cache = cached
         self._has_row[:] = False
-        self._has_row[cached[0]] = True
+        self._has_row[self._site_cells(cached[0])] = True
 
     def _apply_vci(self):
         """Variationally consistent gradients (fecrk.meshfree.vci): a uniform stress leaves no interior force."""
@@ -472,31 +505,33 @@ class HexRK(ForceContributor):
             new = points
         else:
             new = points[~self._has_row[points]]
+        positions = self._site_positions(new)
         if new.size:
             if getattr(self, "_node_tree", None) is None:
                 self._node_tree = cKDTree(md.X)        # the reference nodes never move
-            t = build_rk_tables(md.X, self.node_h, self.centroids[new], self.support, tree=self._node_tree,
+            t = build_rk_tables(md.X, self.node_h, positions, self.support, tree=self._node_tree,
                                 node_key=md.input_nodes)
             counts = np.diff(t.offsets)
-            fresh = (new, t.offsets.astype(np.int64), t.nodes.astype(np.int64), t.psi, t.dpsi_dX)
+            fresh = (self._sites(new), t.offsets.astype(np.int64), t.nodes.astype(np.int64), t.psi, t.dpsi_dX)
             cached = fresh if cached is None else merge_rows(cached, fresh)
             self._rk_cache = cached
-            self._has_row = np.zeros(md.num_cells, dtype=bool)      # cell -> has a cached RK row
-            self._has_row[cached[0]] = True
+            self._has_row = np.zeros(md.num_cells, dtype=bool)      # cell -> has cached RK rows
+            self._has_row[self._site_cells(cached[0])] = True
         else:
             counts = np.zeros(0, dtype=np.int64)
-        self._check_halo(md, counts, new)          # collective: every rank takes part
+        self._check_halo(md, counts, positions)    # collective: every rank takes part
         if cached is None:
             return None
-        keep = np.zeros(md.num_cells, dtype=bool)
-        keep[points] = True
+        keep = np.zeros(md.num_cells * (8 if self.selective else 1), dtype=bool)
+        keep[self._sites(points)] = True
         keep = keep[cached[0]]
         if not keep.all():
             cached = select_rows(cached, keep)
         return cached[1:]
 
-    def _check_halo(self, md, counts, points):
-        """Refuse supports that reach nodes this rank does not hold (MPI only)."""
+    def _check_halo(self, md, counts, centres):
+        """Refuse supports that reach nodes this rank does not hold (MPI only); ``counts`` are the neighbour
+        counts of the rows at ``centres`` (m)."""
         comm = md.comm
         if comm.size == 1:
             return
@@ -507,7 +542,6 @@ class HexRK(ForceContributor):
             a = self.support * np.concatenate(comm.allgather(self.node_h[own]))
             self._halo_check = (all_X, a, cKDTree(all_X))
         all_X, a, tree = self._halo_check
-        centres = self.centroids[points]
         radius = float(a.max()) * (1 + 1e-12) if a.size else 0.0
         bad = 0
         worst = None
@@ -535,9 +569,14 @@ class HexRK(ForceContributor):
             # needs a finite step; the last one is stable for what is left)
             return (self._dt_held, -1, 0, -1) if self._dt_held < np.inf else NO_LIMIT
         s, n = self.store, self.nodes
-        res = self._kernel(self.points, self.rows, (self.mesh.cells, n.x, n.v), self.tables, s.kernel_tuple(),
-                           s.materials(), (float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear, False),
-                           n.f_int, self._scratch, True, self._spend_flags, self._spend_limits)
+        controls = (float(dt), self.hourglass, self.bulk_quadratic, self.bulk_linear, False)
+        geometry = (self.mesh.cells, n.x, n.v)
+        if self.selective:
+            res = self._kernel(self.points, self.rows, geometry, self.tables, s.kernel_tuple(), s.gauss.kernel_arrays(),
+                               s.materials(), controls, n.f_int, self._scratch, self._spend_flags, self._spend_limits)
+        else:
+            res = self._kernel(self.points, self.rows, geometry, self.tables, s.kernel_tuple(), s.materials(), controls,
+                               n.f_int, self._scratch, True, self._spend_flags, self._spend_limits)
         self._spent_in_kernel = res[7]
         if res[3] < np.inf:
             self._dt_held = res[3]
@@ -869,6 +908,7 @@ class HexRK(ForceContributor):
                 "fe_layer_spent": comm.allreduce(sum(k for _, k in self.fe_layer_spent_events)),
                 "symmetry_cells_free": comm.allreduce(int(self.symmetry_cells_free)),
                 "rk_support": self.support, "rk_integration": self.integration,
+                "rk_rows_per_point": 8 if self.selective else 1,
                 "vci_residual": getattr(self, "vci_residual", None),
                 "blend_d1_m": self.d1, "blend_d2_m": self.d2, "blend_size": "local" if self.blend_local else "largest", "conversion_events": self.conversion_events}
 
