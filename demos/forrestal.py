@@ -22,7 +22,7 @@ import os
 import numpy as np
 
 from fecrk import io
-from fecrk.penetration_formulas import cavity_expansion_depth, forrestal_depth
+from fecrk.penetration_formulas import cavity_expansion_depth, cavity_expansion_depth_entry, forrestal_depth
 from fecrk.run import prepare, run_scene
 
 #: the target and projectile (SI); the projectile's flat tip is 0.3 D (a smaller one makes steel cells of
@@ -74,9 +74,13 @@ def main(argv=None):
     depth, when, stopped = simulated_depth(h, values["thickness"])
     if args.target == "j2":
         c = scene.config                      # the target_* fields as the scene took them (defaults included)
-        formula = simple = cavity_expansion_depth(
+        formula = cavity_expansion_depth(
             c["projectile_mass"], c["projectile_diameter"], c["nose_crh"], c["density"], c["target_youngs_modulus"],
             c["target_poissons_ratio"], c["target_yield_stress"], args.velocity)
+        # the same theory with this rod's nose entering (flat tip included): the reference for this geometry
+        simple = cavity_expansion_depth_entry(
+            c["projectile_mass"], c["projectile_diameter"], c["nose_crh"], c["tip_diameter"], c["density"],
+            c["target_youngs_modulus"], c["target_poissons_ratio"], c["target_yield_stress"], args.velocity)
     else:
         formula = forrestal_depth(values["projectile_mass"], values["projectile_diameter"], values["nose_crh"],
                                   values["density"], values["fc"], args.velocity)
@@ -86,7 +90,8 @@ def main(argv=None):
     hourglass_share = e["hourglass"] / e["internal"] if e["internal"] > 0 else float("nan")
     print(f"forrestal: V = {args.velocity:g} m/s  simulated P = {depth:.4f} m at t = {when * 1e3:.3f} ms "
           f"({'stopped' if stopped else 'still moving'})  "
-          + (f"cavity expansion P = {formula:.4f} m  " if args.target == "j2" else
+          + (f"cavity expansion P = {formula:.4f} m (with nose entry: {simple:.4f} m, ratio {depth / simple:.3f})  "
+             if args.target == "j2" else
              f"formula P = {formula:.4f} m (V1 = V: {simple:.4f} m)  ") +
           f"ratio {depth / formula:.3f}  cells {s['cells']}  steps {s['steps']}  wall {s['wall_s']:.0f} s  "
           f"energy error {s['energy_error']:.2e}  hourglass / internal {hourglass_share:.2f}  status {s['status']}")

@@ -115,3 +115,79 @@ def cavity_expansion_depth(mass: float, diameter: float, crh: float, density: fl
     nb = forrestal_nose_factor(crh) * inertia
     ay = cavity_pressure_factor(youngs_modulus, poissons_ratio, yield_stress) * yield_stress
     return mass / (2.0 * math.pi * a * a * density * nb) * math.log(1.0 + nb * density * velocity ** 2 / ay)
+
+
+def _truncated_ogive(diameter: float, crh: float, tip_diameter: float):
+    """(S, u_t, r(u)) of a tangent ogive truncated at radius tip_diameter / 2: S = crh * diameter is the ogive
+    radius, u the axial distance from the shank junction towards the tip, u_t the nose length."""
+    a = diameter / 2
+    s = crh * diameter
+    r_tip = tip_diameter / 2
+    u_t = math.sqrt(s * s - (s - a + r_tip) ** 2)
+    return s, u_t, (lambda u: math.sqrt(s * s - u * u) - (s - a))
+
+
+def cavity_expansion_depth_entry(mass: float, diameter: float, crh: float, tip_diameter: float, density: float,
+                                 youngs_modulus: float, poissons_ratio: float, yield_stress: float, velocity: float,
+                                 inertia: float = 1.5, steps: int = 4000) -> float:
+    """Tip depth P (m) of :func:`cavity_expansion_depth` with the nose-entry phase and the flat tip: the nose of
+    the rod (the tangent ogive truncated at radius ``tip_diameter / 2`` that ``meshes/projectile.py`` builds)
+    is loaded only where it is embedded.
+
+    With the tip at depth z the embedded nose runs from the tip to the section ``z`` behind it; each surface
+    element carries ``sigma_n = A Y + B rho (V sin alpha)^2`` (alpha: its angle to the axis; sin alpha = u / S
+    on the ogive, 1 on the flat tip), so the axial force is ``F = A Y pi r_e^2 + B rho V^2 I(z)`` with r_e the
+    radius of the embedded section and ``I = pi r_tip^2 + int 2 pi r sin^2(alpha) |dr|``; then
+    ``d(V^2)/dz = -2 F / m`` is integrated (RK4, ``steps`` over the nose) and, once the whole nose is in,
+    solved in closed form. The target's free front surface (a crater) is neglected: it lowers the force near
+    the surface, so the depth of a real target is, if anything, larger. Arguments as
+    :func:`cavity_expansion_depth` plus ``tip_diameter`` (m).
+    """
+    if not 0.0 <= tip_diameter < diameter:
+        raise ValueError(f"tip_diameter = {tip_diameter!r} m must be in [0, diameter = {diameter!r} m)")
+    s, u_t, radius = _truncated_ogive(diameter, crh, tip_diameter)
+    ay = cavity_pressure_factor(youngs_modulus, poissons_ratio, yield_stress) * yield_stress
+    b_rho = inertia * density
+    r_tip = tip_diameter / 2
+
+    def dI(u):       # dI/dz at the section u = u_t - z: 2 pi r |dr/du| sin^2 alpha
+        return 2.0 * math.pi * radius(u) * (u / math.sqrt(s * s - u * u)) * (u / s) ** 2
+
+    def rate(z, w, I):
+        r_e = radius(max(u_t - z, 0.0))
+        return -2.0 / mass * (ay * math.pi * r_e * r_e + b_rho * w * I)
+
+    h = u_t / steps
+    w = velocity * velocity
+    I = math.pi * r_tip * r_tip
+    z = 0.0
+    for _ in range(steps):
+        # I at the stage points by Simpson's rule over the half and the whole step
+        d0, d1, d2, d3 = (dI(max(u_t - z - f * h, 0.0)) for f in (0.0, 0.25, 0.5, 1.0))
+        I_mid = I + 0.5 * h / 6.0 * (d0 + 4.0 * d1 + d2)
+        I_end = I + h / 6.0 * (d0 + 4.0 * d2 + d3)
+        k1 = rate(z, w, I)
+        k2 = rate(z + 0.5 * h, w + 0.5 * h * k1, I_mid)
+        k3 = rate(z + 0.5 * h, w + 0.5 * h * k2, I_mid)
+        k4 = rate(z + h, w + h * k3, I_end)
+        w_next = w + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if w_next <= 0.0:
+            return z + h * w / (w - w_next)            # stops inside the nose-entry phase (linear in the step)
+        w, I, z = w_next, I_end, z + h
+    a = diameter / 2
+    c1 = ay * math.pi * a * a
+    c2 = b_rho * I
+    return z + mass / (2.0 * c2) * math.log(1.0 + c2 * w / c1)
+
+
+def truncated_ogive_nose_factor(diameter: float, crh: float, tip_diameter: float, steps: int = 20000) -> float:
+    """I / (pi a^2) of the whole truncated nose (:func:`cavity_expansion_depth_entry`): Forrestal's N when the
+    tip diameter is 0 (-)."""
+    s, u_t, radius = _truncated_ogive(diameter, crh, tip_diameter)
+    a = diameter / 2
+    h = u_t / steps
+    total = 0.0
+    for k in range(steps):          # midpoint rule
+        u = (k + 0.5) * h
+        total += 2.0 * math.pi * radius(u) * (u / math.sqrt(s * s - u * u)) * (u / s) ** 2 * h
+    return (total + math.pi * (tip_diameter / 2) ** 2) / (math.pi * a * a)

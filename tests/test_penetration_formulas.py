@@ -12,9 +12,10 @@ import pytest
 from conftest import ROOT, mpi_env
 
 from fecrk.io import read_history
-from fecrk.penetration_formulas import (NDRC_NOSE, ballistic_limit, cavity_expansion_depth, cavity_pressure_factor,
+from fecrk.penetration_formulas import (NDRC_NOSE, ballistic_limit, cavity_expansion_depth,
+                                        cavity_expansion_depth_entry, cavity_pressure_factor,
                                         degen_perforation_thickness, forrestal_depth, forrestal_nose_factor,
-                                        forrestal_s, ndrc_depth, recht_ipson)
+                                        forrestal_s, ndrc_depth, recht_ipson, truncated_ogive_nose_factor)
 from fecrk.run import run_scene
 
 LB, INCH, FT, PSI = 0.45359237, 0.0254, 0.3048, 6894.757
@@ -92,6 +93,27 @@ def test_cavity_expansion_depth_integrates_the_cavity_force():
     assert x == pytest.approx(0.0929, rel=1e-3)
 
 
+def test_nose_entry_depth_adds_a_constant_to_the_deep_formula():
+    """The nose-entry integral: the whole sharp ogive's I / (pi a^2) is Forrestal's N; the depth with the entry
+    phase exceeds the deep formula's by a constant (the nose is partly loaded while it enters), whatever the
+    mass, and does not depend on the integration steps; the demo's flat tip (0.3 D) raises the inertial
+    resistance (N 0.106 -> 0.174) and the reference depth of the J2 check is 104 mm (deep formula 92.9)."""
+    d, psi, rho, E, nu, Y, v0 = 0.0305, 3.0, 2300.0, 30.0e9, 0.45, 136.0e6, 400.0
+    assert truncated_ogive_nose_factor(d, psi, 0.0) == pytest.approx(forrestal_nose_factor(psi), rel=1e-7)
+    offsets = [cavity_expansion_depth_entry(m, d, psi, 0.0, rho, E, nu, Y, v0) - cavity_expansion_depth(
+        m, d, psi, rho, E, nu, Y, v0) for m in (0.478, 5.0, 50.0)]
+    assert 0.0 < offsets[0] < math.sqrt((psi * d) ** 2 - (psi * d - d / 2) ** 2)      # less than the nose length
+    assert offsets[1] == pytest.approx(offsets[0], rel=5e-3) and offsets[2] == pytest.approx(offsets[1], rel=1e-3)
+    tip = 0.3 * d
+    p = cavity_expansion_depth_entry(0.478, d, psi, tip, rho, E, nu, Y, v0)
+    assert p == pytest.approx(cavity_expansion_depth_entry(0.478, d, psi, tip, rho, E, nu, Y, v0, steps=300),
+                              rel=1e-9)
+    assert truncated_ogive_nose_factor(d, psi, tip) == pytest.approx(0.174, rel=1e-2)
+    assert p == pytest.approx(0.104, rel=5e-3)
+    with pytest.raises(ValueError, match="tip_diameter"):
+        cavity_expansion_depth_entry(0.478, d, psi, d, rho, E, nu, Y, v0)
+
+
 @pytest.fixture(scope="module")
 def j2_soft_quick(tmp_path_factory):
     """The cavity-expansion check on the coarse mesh with Y = 34 MPa (theory: 0.271 m), to 0.3 ms."""
@@ -114,17 +136,53 @@ def test_j2_target_reports_and_warns_on_the_peak_hourglass_share(j2_soft_quick):
     assert any("peaked at" in w for w in s["warnings"]), s["warnings"]
 
 
-@pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 12): 12.8 mm against 271 mm, the rod "
-                   "thrown back at +142 m/s; the one-point cells' hourglass stiffness (elastic, whatever the "
-                   "plastic state) carries the nose in both the FB stiffness and the assumed-strain forms; with "
-                   "selective FE cells (Session 13) the RK points the crushed cells convert into still do")
-def test_j2_target_depth_within_20_percent_of_cavity_expansion(j2_soft_quick):
-    """An elastic-perfectly plastic target, where theory has no fitted constant: the depth within 20 %."""
-    s, history, demo = j2_soft_quick
-    theory = cavity_expansion_depth(0.478, 0.0305, 3.0, 2300.0, 30.0e9, 0.45, 34.0e6, 400.0)
-    assert theory == pytest.approx(0.271, rel=1e-2)
-    depth, _, _ = demo.simulated_depth(history, demo.CASE["thickness"])
-    assert depth == pytest.approx(theory, rel=0.2)
+@pytest.fixture(scope="module")
+def j2_selective_quick(tmp_path_factory):
+    """The cavity-expansion check (Y = 136 MPa) on the coarse mesh, every hexahedron integrated selectively: FE
+    cells (integration = selective) and the RK points they convert into (rk_integration = selective), so that
+    no cell has hourglass modes; run until the rod has stopped (0.54 ms)."""
+    demo = load_demo()
+    values = dict(demo.CASE, **demo.QUICK, **demo.J2_CASE, velocity=400.0, integration="selective",
+                  rk_integration="selective", t_end=0.7e-3)
+    out = tmp_path_factory.mktemp("j2sel")
+    _, result = run_scene("penetration", values, output_dir=str(out))
+    return result.summary, read_history(os.path.join(out, "history.csv")), demo
+
+
+def test_selective_rk_points_carry_the_nose_without_hourglass_energy(j2_selective_quick):
+    """With no hourglass mode left in any cell the rod is stopped by the target's plastic flow: no hourglass
+    energy, the converted points have eight Gauss rows, and the rod goes 8 times deeper than with one-point
+    cells (20 mm mesh: 90.6 mm against 11.2 mm; the theory for this rod, nose entry included, 104 mm). The
+    coarse mesh is not the verification (its contact lets the nodes 15 mm into the nose): the 5 mm graded
+    mesh is, below."""
+    s, history, demo = j2_selective_quick
+    reference = cavity_expansion_depth_entry(0.478, 0.0305, 3.0, 0.3 * 0.0305, 2300.0, 30.0e9, 0.45, 136.0e6, 400.0)
+    depth, when, stopped = demo.simulated_depth(history, demo.CASE["thickness"])
+    print(f"J2 target, selective FE and RK, 20 mm: depth {depth * 1e3:.1f} mm of {reference * 1e3:.1f} mm at "
+          f"{when * 1e3:.3f} ms; energy error {s['energy_error']:.2e}, RK points {s['rk_points']}")
+    assert stopped and 0.5 * reference < depth < 1.5 * reference
+    assert s["energies"]["hourglass"] == 0.0 and s["rk_rows_per_point"] == 8 and s["rk_points"] > 0
+    assert s["energy_error"] <= 0.02
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 14): with selective FE and RK "
+                   "points the 5 mm graded mesh gives 146.7 mm, 1.41 times the 104 mm of cavity-expansion theory "
+                   "for this rod (one-point cells: 0.33, the rod thrown back); 10 mm: 1.45 but an energy error of "
+                   "0.14 from the contact; 3 mm: see the doc")
+def test_j2_target_depth_within_20_percent_of_cavity_expansion(tmp_path):
+    """An elastic-perfectly plastic target, where theory has no fitted constant: on the 5 mm graded mesh
+    (26,604 cells, about 4 minutes) the depth within 20 % of the theory with this rod's nose entry."""
+    demo = load_demo()
+    values = dict(demo.CASE, **demo.J2_CASE, velocity=400.0, cells_xy=80, cells_z=60, grading_ratio=1.15,
+                  fine_radius=0.045, selective_radius=0.04, blend_size="local", rk_integration="selective",
+                  t_end=0.9e-3)
+    _, result = run_scene("penetration", values, output_dir=str(tmp_path))
+    depth, _, stopped = demo.simulated_depth(read_history(os.path.join(tmp_path, "history.csv")),
+                                             demo.CASE["thickness"])
+    reference = cavity_expansion_depth_entry(0.478, 0.0305, 3.0, 0.3 * 0.0305, 2300.0, 30.0e9, 0.45, 136.0e6, 400.0)
+    assert result.summary["energy_error"] <= 0.02 and stopped
+    assert depth == pytest.approx(reference, rel=0.2)
 
 
 def run_forrestal(tmp_path, *args):
