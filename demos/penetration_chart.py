@@ -5,7 +5,9 @@
 #
 # * `fe` with element erosion (fecrk.erosion), two criteria: the largest principal log strain and its von
 #   Mises equivalent (Autodyn's "geometric strain"), with eroding contact;
-# * `coupled` (FE converted to RK on K&C damage) at the paper's support s = 1.01 and at a wider s = 1.6;
+# * `coupled` (FE converted to RK on K&C damage) at the paper's support s = 1.01 and at a wider s = 1.6, and
+#   with the cells within 0.2 m of the shot line integrated selectively as FE cells and as the RK points they
+#   convert into (no hourglass modes there);
 # * `fe` without erosion, for the record (it stops where a cell inverts).
 #
 # Each point is labelled with the mass that no longer carries stress (summary key `stressless_mass_kg`,
@@ -29,13 +31,21 @@ MESHES = {
     "coarse": dict(cells_xy=32, cells_z=4, circumferential_cells=8, radial_cells=1, body_cells=4, nose_cells=2),
     "paper": dict(cells_xy=48, cells_z=8, circumferential_cells=16, radial_cells=2, body_cells=10, nose_cells=5),
 }
+#: one-point cells everywhere (LS-DYNA's ELFORM 1 with hourglass control), the scene's default before session 14
+ONE_POINT = dict(selective_calibres=0.0)
 METHODS = [
-    ("fe, erosion: principal strain 0.5", dict(method="fe", erosion="principal_strain", erosion_limit=0.5)),
-    ("fe, erosion: effective strain 1.0", dict(method="fe", erosion="effective_strain", erosion_limit=1.0)),
-    ("coupled, s = 1.01", dict(method="coupled", rk_support=1.01)),
-    ("coupled, s = 1.6", dict(method="coupled", rk_support=1.6)),
-    ("coupled, s = 1.01, selective cells within 0.2 m", dict(method="coupled", rk_support=1.01, selective_radius=0.2)),
-    ("fe, no erosion", dict(method="fe")),
+    ("fe, erosion: principal strain 0.5", dict(method="fe", erosion="principal_strain", erosion_limit=0.5,
+                                                **ONE_POINT)),
+    ("fe, erosion: effective strain 1.0", dict(method="fe", erosion="effective_strain", erosion_limit=1.0,
+                                                **ONE_POINT)),
+    ("coupled, s = 1.01", dict(method="coupled", rk_support=1.01, rk_integration="gauss", **ONE_POINT)),
+    ("coupled, s = 1.6", dict(method="coupled", rk_support=1.6, rk_integration="gauss", **ONE_POINT)),
+    ("coupled, s = 1.01, selective cells within 0.2 m", dict(method="coupled", rk_support=1.01, selective_radius=0.2,
+                                                            rk_integration="gauss")),
+    # the scene's default since session 14 (0.2 m = 2 projectile diameters)
+    ("coupled, s = 1.01, selective FE and RK within 0.2 m", dict(method="coupled", rk_support=1.01, selective_radius=0.2,
+                                                               rk_integration="selective")),
+    ("fe, no erosion", dict(method="fe", **ONE_POINT)),
 ]
 NUMERIC = ("wall_s", "residual_velocity_m_s", "stressless_mass_kg", "t_end_s")
 T_END = 1.0e-3          # s: every run that goes on has perforated by then (the projectile's centre below the slab)

@@ -164,6 +164,7 @@ def test_two_ranks_agree_with_one(coarse, tmp_path):
     (dict(target_poissons_ratio=0.5), "target_poissons_ratio"),
     (dict(target_yield_stress=0.0), "target_yield_stress"),
     (dict(selective_radius=0.0), "selective_radius"),
+    (dict(selective_calibres=-1.0), "selective_calibres"),
     (dict(integration="full"), "integration"),
     (dict(blend_size="smallest"), "blend_size"),
 ])

@@ -116,9 +116,10 @@ def test_nose_entry_depth_adds_a_constant_to_the_deep_formula():
 
 @pytest.fixture(scope="module")
 def j2_soft_quick(tmp_path_factory):
-    """The cavity-expansion check on the coarse mesh with Y = 34 MPa (theory: 0.271 m), to 0.3 ms."""
+    """The cavity-expansion check on the coarse mesh with Y = 34 MPa, one-point cells everywhere, to 0.3 ms."""
     demo = load_demo()
-    values = dict(demo.CASE, **demo.QUICK, **demo.J2_CASE, velocity=400.0, target_yield_stress=34.0e6, t_end=0.3e-3)
+    values = dict(demo.CASE, **demo.QUICK, **demo.J2_CASE, velocity=400.0, target_yield_stress=34.0e6, t_end=0.3e-3,
+                  selective_calibres=0.0, rk_integration="gauss")     # one-point cells: the warning's case
     out = tmp_path_factory.mktemp("j2")
     _, result = run_scene("penetration", values, output_dir=str(out))
     history = read_history(os.path.join(out, "history.csv"))
@@ -224,10 +225,10 @@ def test_forrestal_case_coarse_conserves(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md): the projectile stops 18 mm deep and "
-                   "rebounds at 237 m/s, against Forrestal's 127 mm; an elastic-perfectly plastic target stops it "
-                   "at 19 mm against cavity-expansion theory's 93 mm: the one-point cells' hourglass control "
-                   "carries the nose (peak 1.3 x the internal energy), whatever the material")
+@pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md): on its own 10 mm mesh the projectile "
+                   "stops 18 mm deep and rebounds, against Forrestal's 127 mm: the one-point cells' hourglass "
+                   "control carries the nose; with selective FE and RK points on the 5 mm graded mesh it reaches "
+                   "85.5 mm (0.68), Session 14")
 def test_forrestal_depth_within_20_percent(tmp_path):
     """demos/forrestal.py at 400 m/s on its own mesh (10 mm cells, ~13,000 cells; several minutes): the depth
     within 20 % of Forrestal et al. (1994). Covered cheaply by test_forrestal_case_coarse_conserves."""

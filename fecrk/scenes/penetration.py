@@ -50,6 +50,12 @@ default mesh its narrow tip inverts the FE slab cell under it within 20 us of im
 converts it (see "Known limits"); ``nose = ogive`` (tip 0.1 D by default) is for Forrestal's check
 (``demos/forrestal.py``: a thick plain target, docs/penetration.md).
 
+Integration (since session 14): the slab cells within ``selective_calibres`` projectile diameters (2) of the
+flight line (or ``selective_radius``) are selectively integrated FE cells (``fecrk.elements.hex_sri``), and
+the RK points cells convert into have eight Gauss rows (``rk_integration = selective``,
+``fecrk.elements.hex_rk_sri``): no hourglass mode where the projectile goes. One-point cells everywhere:
+``selective_calibres = 0 rk_integration = gauss`` (docs/penetration.md, "Session 14").
+
 Method: ``coupled`` by default (FE, converted to RK on K&C damage). The coupled method blends R over a
 distance ``d2 = blend_outer * rk_support * max h`` in the *reference* configuration and builds RK rows
 from every node within the support, whatever body it belongs to; so the projectile is placed far enough
@@ -151,8 +157,11 @@ class Penetration(Scene):
                                 "length / cells_xy"),
         "selective_radius": Field(None, float, 0.0, 100.0, open_low=True, unit="m",
                                   help="slab cells whose centre lies within this distance of the flight line are "
-                                       "selectively integrated (8 points, no hourglass control; None: none; "
-                                       "integration = selective: every cell)"),
+                                       "selectively integrated (8 points, no hourglass control; None: "
+                                       "selective_calibres projectile diameters; integration = selective: every "
+                                       "cell)"),
+        "selective_calibres": Field(2.0, float, 0.0, 1000.0, help="selective_radius in projectile diameters when "
+                                    "selective_radius is None (0: every cell one-point)"),
         "decomposition": Field("sectors", str, choices=("sectors", "graph"),
                                help="MPI ranks: angular sectors about the impact axis, each with its share of "
                                     "the crater (sectors), or DOLFINx's graph partitioner"),
@@ -242,7 +251,10 @@ class Penetration(Scene):
     # hourglass_form = stiffness: with the viscous form the paper mesh stops at 0.21 ms (an FE cell at the
     # projectile's rim inverts before it converts); with the stiffness form it perforates and runs to 0.6 ms
     # (docs/penetration.md). t_end: the paper's pictures are at 0.2 and 0.5 ms after impact.
-    overrides = {"method": "coupled", "t_end": 6.0e-4, "hourglass_form": "stiffness"}
+    # rk_integration = selective with selective slab cells near the flight line (selective_calibres): no
+    # hourglass mode where the projectile goes, FE or RK (docs/penetration.md, "Session 14": the exit speed
+    # converges, 801 / 825 / 831 m/s on three meshes, and the hourglass share falls from 0.3-0.6 to below 0.08)
+    overrides = {"method": "coupled", "t_end": 6.0e-4, "hourglass_form": "stiffness", "rk_integration": "selective"}
 
     @classmethod
     def check(cls, config):
@@ -451,9 +463,12 @@ class Penetration(Scene):
         model = Model(mesh)
         model.add_part("concrete", self.concrete(), slab_cells)
         model.add_part("projectile", self.projectile_material(), proj_cells)
-        if c["selective_radius"] is not None:
+        radius = (c["selective_radius"] if c["selective_radius"] is not None
+                  else c["selective_calibres"] * c["projectile_diameter"])
+        self.selective_radius = float(radius) if c["integration"] != "selective" else None
+        if radius > 0.0:
             centres = mesh.X[mesh.cells[slab_cells]].mean(axis=1)
-            model.selective_cells = slab_cells[self.distance_to_flight_line(centres) <= c["selective_radius"]]
+            model.selective_cells = slab_cells[self.distance_to_flight_line(centres) <= radius]
         if c["rebar"]:
             model.add_bars(self.bar_steel(), diameter=c["bar_diameter"], points=segs, overlap="subtract")
 
@@ -623,6 +638,7 @@ class Penetration(Scene):
             "blend_reach_d2_m": self.blend_reach,
             "t_impact_s": self.t_impact,
             "contact_radius_m": self.contact_radius,
+            "selective_radius_m": self.selective_radius,
             "mesh": dict(self.info),
             "projectile_mass_kg": m * m_proj,
             "symmetry": self.resolved_symmetry(c),
