@@ -170,7 +170,7 @@ def test_selective_rk_points_carry_the_nose_without_hourglass_energy(j2_selectiv
 @pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 14): with selective FE and RK "
                    "points the 5 mm graded mesh gives 146.7 mm, 1.41 times the 104 mm of cavity-expansion theory "
                    "for this rod (one-point cells: 0.33, the rod thrown back); 10 mm: 1.45 but an energy error of "
-                   "0.14 from the contact; 3 mm: see the doc")
+                   "0.14 from the contact")
 def test_j2_target_depth_within_20_percent_of_cavity_expansion(tmp_path):
     """An elastic-perfectly plastic target, where theory has no fitted constant: on the 5 mm graded mesh
     (26,604 cells, about 4 minutes) the depth within 20 % of the theory with this rod's nose entry."""
@@ -191,9 +191,10 @@ def run_forrestal(tmp_path, *args):
     out = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=3600,
                          env=mpi_env(PYTHONPATH=ROOT))
     assert out.returncode == 0, out.stderr[-3000:]
-    m = re.search(r"simulated P = ([0-9.]+) m .*?\((stopped|still moving)\)\s+formula P = ([0-9.]+) m", out.stdout)
+    m = re.search(r"simulated P = ([0-9.]+) m .*?\((stopped|still moving)\)\s+formula P = ([0-9.]+) m.*?"
+                  r"energy error ([0-9.e+-]+)", out.stdout)
     assert m, out.stdout
-    return float(m.group(1)), m.group(2), float(m.group(3))
+    return float(m.group(1)), m.group(2), float(m.group(3)), float(m.group(4))
 
 
 def load_demo():
@@ -225,12 +226,16 @@ def test_forrestal_case_coarse_conserves(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md): on its own 10 mm mesh the projectile "
-                   "stops 18 mm deep and rebounds, against Forrestal's 127 mm: the one-point cells' hourglass "
-                   "control carries the nose; with selective FE and RK points on the 5 mm graded mesh it reaches "
-                   "85.5 mm (0.68), Session 14")
+@pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 14): on the 5 mm graded mesh, with "
+                   "selective FE and RK points, 85.5 mm against Forrestal's 126.5 mm (0.68), energy error 6e-3 "
+                   "(one-point cells: 18 mm, thrown back); the uniform 10 mm mesh reaches 144 mm (1.14) only with "
+                   "an energy error of 2.8e-2 from its contact")
 def test_forrestal_depth_within_20_percent(tmp_path):
-    """demos/forrestal.py at 400 m/s on its own mesh (10 mm cells, ~13,000 cells; several minutes): the depth
-    within 20 % of Forrestal et al. (1994). Covered cheaply by test_forrestal_case_coarse_conserves."""
-    depth, _, formula = run_forrestal(tmp_path)
+    """demos/forrestal.py at 400 m/s on the 5 mm graded mesh (26,604 cells; about 7 minutes): the depth within
+    20 % of Forrestal et al. (1994), with the energy kept to the issue's 2 % (a depth bought with created
+    energy is not a result). Covered cheaply by test_forrestal_case_coarse_conserves."""
+    depth, _, formula, energy_error = run_forrestal(
+        tmp_path, "--set", "cells_xy=80", "--set", "cells_z=60", "--set", "grading_ratio=1.15", "--set",
+        "fine_radius=0.045", "--set", "selective_radius=0.04", "--set", "blend_size=local")
+    assert energy_error <= 0.02
     assert depth == pytest.approx(formula, rel=0.2)
