@@ -50,8 +50,8 @@ default mesh its narrow tip inverts the FE slab cell under it within 20 us of im
 converts it (see "Known limits"); ``nose = ogive`` (tip 0.1 D by default) is for Forrestal's check
 (``demos/forrestal.py``: a thick plain target, docs/penetration.md).
 
-Integration (since session 14): the slab cells within ``selective_calibres`` projectile diameters (2) of the
-flight line (or ``selective_radius``) are selectively integrated FE cells (``fecrk.elements.hex_sri``), and
+Integration (since session 14, coupled and rk): the slab cells within ``selective_calibres`` projectile
+diameters (2) of the flight line (or ``selective_radius``; ``method = fe`` only then) are selectively integrated FE cells (``fecrk.elements.hex_sri``), and
 the RK points cells convert into have eight Gauss rows (``rk_integration = selective``,
 ``fecrk.elements.hex_rk_sri``): no hourglass mode where the projectile goes. One-point cells everywhere:
 ``selective_calibres = 0 rk_integration = gauss`` (docs/penetration.md, "Session 14").
@@ -161,7 +161,8 @@ class Penetration(Scene):
                                        "selective_calibres projectile diameters; integration = selective: every "
                                        "cell)"),
         "selective_calibres": Field(2.0, float, 0.0, 1000.0, help="selective_radius in projectile diameters when "
-                                    "selective_radius is None (0: every cell one-point)"),
+                                    "selective_radius is None, methods coupled and rk (0: every cell one-point; "
+                                    "method fe: one-point, as erosion needs)"),
         "decomposition": Field("sectors", str, choices=("sectors", "graph"),
                                help="MPI ranks: angular sectors about the impact axis, each with its share of "
                                     "the crater (sectors), or DOLFINx's graph partitioner"),
@@ -463,8 +464,10 @@ class Penetration(Scene):
         model = Model(mesh)
         model.add_part("concrete", self.concrete(), slab_cells)
         model.add_part("projectile", self.projectile_material(), proj_cells)
+        # method = fe keeps one-point cells unless a radius is given: a selective cell under the nose inverts at a
+        # Gauss point before erosion (tested after the step) can delete it (docs/penetration.md, session 13)
         radius = (c["selective_radius"] if c["selective_radius"] is not None
-                  else c["selective_calibres"] * c["projectile_diameter"])
+                  else 0.0 if c["method"] == "fe" else c["selective_calibres"] * c["projectile_diameter"])
         self.selective_radius = float(radius) if c["integration"] != "selective" else None
         if radius > 0.0:
             centres = mesh.X[mesh.cells[slab_cells]].mean(axis=1)
