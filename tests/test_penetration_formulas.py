@@ -169,8 +169,8 @@ def test_selective_rk_points_carry_the_nose_without_hourglass_energy(j2_selectiv
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 14): with selective FE and RK "
                    "points the 5 mm graded mesh gives 146.7 mm, 1.41 times the 104 mm of cavity-expansion theory "
-                   "for this rod (one-point cells: 0.33, the rod thrown back); 10 mm: 1.45 but an energy error of "
-                   "0.14 from the contact")
+                   "for this rod (one-point cells: 0.33, the rod thrown back), 3 mm 142.9 mm (1.37): converged in the "
+                   "mesh, off the theory; 10 mm: 1.45 but an energy error of 0.14 from the contact")
 def test_j2_target_depth_within_20_percent_of_cavity_expansion(tmp_path):
     """An elastic-perfectly plastic target, where theory has no fitted constant: on the 5 mm graded mesh
     (26,604 cells, about 4 minutes) the depth within 20 % of the theory with this rod's nose entry."""
