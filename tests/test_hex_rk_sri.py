@@ -269,3 +269,35 @@ def test_two_ranks_give_the_serial_selective_rk_history(tmp_path):
     assert len(h1["time"]) == len(h2["time"])
     for key in ("time", "kinetic", "internal", "external_work", "hourglass_rms"):
         np.testing.assert_allclose(h2[key], h1[key], rtol=1e-9, atol=1e-12 * np.max(np.abs(h1[key])))
+
+
+def test_gauss_state_grows_keeps_rows_and_restores():
+    """The store's Gauss-point state: added cells start from their point state (all eight points), rows given
+    earlier keep their values when the arrays grow, a checkpoint restores more cells than the set-up had, and
+    one that lacks a set-up cell is refused naming the cause."""
+    from fecrk.materials import LinearElastic
+    from fecrk.state import GaussState, PointState
+
+    class Part:
+        def __init__(self, cells):
+            self.cells = cells
+            self.material = LinearElastic(2400.0, 30e9, 0.2)
+
+    ps = PointState(50, [Part(np.arange(50))])
+    ps.stress[:] = np.arange(300.0).reshape(50, 6)
+    g = ps.gauss_points()
+    assert g is ps.gauss_points() and g.cells.size == 0
+    assert g.add([3, 7, 3]) == 2 and g.add([7]) == 0
+    np.testing.assert_array_equal(g.stress[g.slot[7]], np.repeat(ps.stress[7][None, :], 8, axis=0))
+    g.stress[g.slot[3], 2, 0] = -1.0
+    g.add(np.arange(10, 40))                      # grows past its capacity: old rows keep their values
+    assert g.stress[g.slot[3], 2, 0] == -1.0 and g.cells.size == 32
+    saved = {k: np.array(v) for k, v in ps.arrays().items()}
+    fresh = PointState(50, [Part(np.arange(50))])
+    fresh.gauss_points().add([3])                 # a set-up cell; the checkpoint holds it and 31 more
+    fresh.restore(saved)
+    assert np.array_equal(fresh.gauss.cells, g.cells) and fresh.gauss.stress[fresh.gauss.slot[3], 2, 0] == -1.0
+    other = PointState(50, [Part(np.arange(50))])
+    other.gauss_points().add([45])
+    with pytest.raises(ValueError, match="selectively integrated"):
+        other.restore(saved)
