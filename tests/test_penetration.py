@@ -129,8 +129,8 @@ def test_graded_slab_keeps_the_fine_cells_under_the_projectile(coarse, tmp_path)
 
 @pytest.mark.mpi
 def test_two_ranks_agree_with_one(coarse, tmp_path):
-    """The coarse case on 2 ranks (fecrk run under mpirun) gives the serial run's results (measured: equal to
-    the last printed digit, residual velocity -549.64218091886 m/s)."""
+    """The coarse case on 2 ranks (fecrk run under mpirun) gives the serial run's results, with the scene's
+    selective FE and RK points (session 14: residual velocity -822.71007 m/s; one-point before: -549.642)."""
     if MPI.COMM_WORLD.size > 1:
         pytest.skip("launches its own mpirun")
     s, _ = coarse
