@@ -53,15 +53,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fecrk.elements.hex_fe import (FAIL_MATERIAL, FAIL_NONE, bulk_pressure, point_time_step, rotate_stress_t,
-                                   stress_work_density)
+from fecrk.elements.hex_fe import FAIL_MATERIAL, FAIL_NONE, bulk_pressure, point_time_step
 from fecrk.elements.hex_ops import cbrt_s, det_inv_t, mat_mul_t, piola_t
 from fecrk.elements.hex_rk import (FAIL_RK_JACOBIAN, LONG_ROW, _blend_into, _row_deformation,
                                    _row_deformation_long, _row_step_sums, _row_step_sums_long, stretch2_above,
                                    sym3_max_eigenvalue)
-from fecrk.elements.hex_sri import NODE_XI, SHAPE_DERIVATIVES
+from fecrk.elements.hex_sri import NODE_XI, SHAPE_DERIVATIVES, mean_dilatation_update
 from fecrk.exact_sum import deposit
-from fecrk.materials.dispatch import material_update
 
 #: Trilinear shape functions at the 2 x 2 x 2 Gauss points, (8 points, 8 nodes)
 GAUSS_VALUES = np.prod(1.0 + NODE_XI[None, :, :] * (NODE_XI[:, None, :] / np.sqrt(3.0)), axis=2) / 8.0
@@ -237,29 +235,13 @@ def rk_selective_forces(points, rows, geometry, tables, state, gauss_state, mate
             elem_length = cbrt_s(vol_mid)
             modulus_max = 0.0
             for g in range(8):
-                l00, l01, l02, l10, l11, l12, l20, l21, l22 = (Ab[g, 0], Ab[g, 1], Ab[g, 2], Ab[g, 3], Ab[g, 4],
-                                                               Ab[g, 5], Ab[g, 6], Ab[g, 7], Ab[g, 8])
-                shift = (tr_bar - (l00 + l11 + l22)) / 3.0
-                rs = rotate_stress_t(g_stress[r, g, 0], g_stress[r, g, 1], g_stress[r, g, 2], g_stress[r, g, 3],
-                                     g_stress[r, g, 4], g_stress[r, g, 5], 0.5 * (l21 - l12) * dt,
-                                     0.5 * (l02 - l20) * dt, 0.5 * (l10 - l01) * dt)
-                for i in range(6):
-                    sbuf[i] = rs[i]
-                dbuf[0] = (l00 + shift) * dt
-                dbuf[1] = (l11 + shift) * dt
-                dbuf[2] = (l22 + shift) * dt
-                dbuf[3] = 0.5 * (l01 + l10) * dt
-                dbuf[4] = 0.5 * (l12 + l21) * dt
-                dbuf[5] = 0.5 * (l20 + l02) * dt
-                modulus = material_update(kind, prm, sbuf, g_history[r, g], dbuf, dt, elem_length)
-                if not (np.isfinite(modulus) and modulus > 0.0 and np.isfinite(sbuf[0] + sbuf[1] + sbuf[2]
-                                                                               + sbuf[3] + sbuf[4] + sbuf[5])):
+                modulus, work, ok = mean_dilatation_update(
+                    kind, prm, g_stress, g_history, g_modulus, r, g,
+                    (Ab[g, 0], Ab[g, 1], Ab[g, 2], Ab[g, 3], Ab[g, 4], Ab[g, 5], Ab[g, 6], Ab[g, 7], Ab[g, 8]), tr_bar, dt,
+                    elem_length, sbuf, dbuf)
+                if not ok:
                     return e_int, 0.0, e_bv, dt_min, dt_point, p, FAIL_MATERIAL, n_spent, j_seen, np.sqrt(s2_seen)
-                d_int += wj[g] * stress_work_density(rs, (sbuf[0], sbuf[1], sbuf[2], sbuf[3], sbuf[4], sbuf[5]),
-                                                     (dbuf[0], dbuf[1], dbuf[2], dbuf[3], dbuf[4], dbuf[5]))
-                for i in range(6):
-                    g_stress[r, g, i] = sbuf[i]
-                g_modulus[r, g] = modulus
+                d_int += wj[g] * work
                 if modulus > modulus_max:
                     modulus_max = modulus
             wave_modulus[p] = modulus_max

@@ -125,6 +125,37 @@ def gauss_gradients(xe, dshape, grad, det):
     return dmin
 
 
+@numba.njit(cache=True, inline="always")
+def mean_dilatation_update(kind, prm, g_stress, g_history, g_modulus, r, g, L, tr_bar, dt, elem_length, sbuf, dbuf):
+    """The material update of Gauss point ``g`` of row ``r`` with velocity gradient ``L`` (row-major 9-tuple,
+    1/s) whose dilatation is replaced by the cell's mean ``tr_bar`` (1/s); Hughes-Winget rotation by its own
+    spin. Writes the point's stress and modulus. Returns (wave modulus (Pa), stress work density (J/m^3),
+    ok): ``ok`` is False, and nothing written, when the material's response is not finite."""
+    l00, l01, l02, l10, l11, l12, l20, l21, l22 = L
+    shift = (tr_bar - (l00 + l11 + l22)) / 3.0     # replace the point's dilatation by the mean
+    rs = rotate_stress_t(g_stress[r, g, 0], g_stress[r, g, 1], g_stress[r, g, 2], g_stress[r, g, 3],
+                         g_stress[r, g, 4], g_stress[r, g, 5], 0.5 * (l21 - l12) * dt,
+                         0.5 * (l02 - l20) * dt, 0.5 * (l10 - l01) * dt)
+    for i in range(6):
+        sbuf[i] = rs[i]
+    dbuf[0] = (l00 + shift) * dt
+    dbuf[1] = (l11 + shift) * dt
+    dbuf[2] = (l22 + shift) * dt
+    dbuf[3] = 0.5 * (l01 + l10) * dt
+    dbuf[4] = 0.5 * (l12 + l21) * dt
+    dbuf[5] = 0.5 * (l20 + l02) * dt
+    modulus = material_update(kind, prm, sbuf, g_history[r, g], dbuf, dt, elem_length)
+    if not (np.isfinite(modulus) and modulus > 0.0 and np.isfinite(sbuf[0] + sbuf[1] + sbuf[2]
+                                                                   + sbuf[3] + sbuf[4] + sbuf[5])):
+        return modulus, 0.0, False
+    work = stress_work_density(rs, (sbuf[0], sbuf[1], sbuf[2], sbuf[3], sbuf[4], sbuf[5]),
+                               (dbuf[0], dbuf[1], dbuf[2], dbuf[3], dbuf[4], dbuf[5]))
+    for i in range(6):
+        g_stress[r, g, i] = sbuf[i]
+    g_modulus[r, g] = modulus
+    return modulus, work, True
+
+
 @numba.njit(cache=True)
 def selective_forces(points, geometry, state, gauss_state, materials, controls, force, scratch):
     """The selectively reduced FE loop over ``points`` (cells), scattering nodal forces into ``force`` (N).
@@ -185,28 +216,12 @@ def selective_forces(points, geometry, state, gauss_state, materials, controls, 
             elem_length = cbrt_s(vol_mid)
             modulus_max = 0.0
             for g in range(8):
-                l00, l01, l02, l10, l11, l12, l20, l21, l22 = nodal_gradient(vv, grad, g)
-                shift = (tr_bar - (l00 + l11 + l22)) / 3.0     # replace the point's dilatation by the mean
-                rs = rotate_stress_t(g_stress[r, g, 0], g_stress[r, g, 1], g_stress[r, g, 2], g_stress[r, g, 3],
-                                     g_stress[r, g, 4], g_stress[r, g, 5], 0.5 * (l21 - l12) * dt,
-                                     0.5 * (l02 - l20) * dt, 0.5 * (l10 - l01) * dt)
-                for i in range(6):
-                    sbuf[i] = rs[i]
-                dbuf[0] = (l00 + shift) * dt
-                dbuf[1] = (l11 + shift) * dt
-                dbuf[2] = (l22 + shift) * dt
-                dbuf[3] = 0.5 * (l01 + l10) * dt
-                dbuf[4] = 0.5 * (l12 + l21) * dt
-                dbuf[5] = 0.5 * (l20 + l02) * dt
-                modulus = material_update(kind, prm, sbuf, g_history[r, g], dbuf, dt, elem_length)
-                if not (np.isfinite(modulus) and modulus > 0.0 and np.isfinite(sbuf[0] + sbuf[1] + sbuf[2]
-                                                                               + sbuf[3] + sbuf[4] + sbuf[5])):
+                modulus, work, ok = mean_dilatation_update(kind, prm, g_stress, g_history, g_modulus, r, g,
+                                                           nodal_gradient(vv, grad, g), tr_bar, dt, elem_length,
+                                                           sbuf, dbuf)
+                if not ok:
                     return e_int, 0.0, e_bv, dt_min, dt_point, p, FAIL_MATERIAL
-                e_int += det[g] * stress_work_density(rs, (sbuf[0], sbuf[1], sbuf[2], sbuf[3], sbuf[4], sbuf[5]),
-                                                      (dbuf[0], dbuf[1], dbuf[2], dbuf[3], dbuf[4], dbuf[5]))
-                for i in range(6):
-                    g_stress[r, g, i] = sbuf[i]
-                g_modulus[r, g] = modulus
+                e_int += det[g] * work
                 if modulus > modulus_max:
                     modulus_max = modulus
             wave_modulus[p] = modulus_max
