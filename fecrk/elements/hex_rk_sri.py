@@ -58,7 +58,7 @@ from fecrk.elements.hex_ops import cbrt_s, det_inv_t, mat_mul_t, piola_t
 from fecrk.elements.hex_rk import (FAIL_RK_JACOBIAN, LONG_ROW, _blend_into, _row_deformation,
                                    _row_deformation_long, _row_step_sums, _row_step_sums_long, stretch2_above,
                                    sym3_max_eigenvalue)
-from fecrk.elements.hex_sri import NODE_XI, SHAPE_DERIVATIVES, mean_dilatation_update
+from fecrk.elements.hex_sri import NODE_XI, SHAPE_DERIVATIVES, mean_dilatation_update, write_cell_means
 from fecrk.exact_sum import deposit
 
 #: Trilinear shape functions at the 2 x 2 x 2 Gauss points, (8 points, 8 nodes)
@@ -168,7 +168,6 @@ def rk_selective_forces(points, rows, geometry, tables, state, gauss_state, mate
     wj = scratch[_WJ:_WJ + 8]
     sbuf = scratch[_SBUF:_SBUF + 6]
     dbuf = scratch[_DBUF:_DBUF + 6]
-    nh = history.shape[1]
     half = 0.5 * dt
     e_int = 0.0
     e_bv = 0.0
@@ -325,16 +324,7 @@ def rk_selective_forces(points, rows, geometry, tables, state, gauss_state, mate
         if release != 1.0:
             continue                          # spent in this call: no stress kept, no step limit
         # ---- the cell as one point: means for output, erosion and conversion
-        for i in range(6):
-            stress[p, i] = 0.0
-        for i in range(nh):
-            history[p, i] = 0.0
-        for g in range(8):
-            wgt = wj[g] / vol
-            for i in range(6):
-                stress[p, i] += wgt * g_stress[r, g, i]
-            for i in range(nh):
-                history[p, i] += wgt * g_history[r, g, i]
+        write_cell_means(stress, history, p, g_stress, g_history, r, wj, vol)
         volume[p] = vol
         length = 2.0 * np.sqrt((a00 + a11 + a22) / sym3_max_eigenvalue(a00, a11, a22, a01, a12, a02)) / l1_bar
         e_int += d_int

@@ -156,6 +156,23 @@ def mean_dilatation_update(kind, prm, g_stress, g_history, g_modulus, r, g, L, t
     return modulus, work, True
 
 
+@numba.njit(cache=True, inline="always")
+def write_cell_means(stress, history, p, g_stress, g_history, r, weights, vol):
+    """The cell as one point: point ``p``'s stress and history become the means of its Gauss row ``r``, weighted
+    by ``weights`` (8, current volumes of the points, m^3) over ``vol`` (their sum)."""
+    nh = history.shape[1]
+    for i in range(6):
+        stress[p, i] = 0.0
+    for i in range(nh):
+        history[p, i] = 0.0
+    for g in range(8):
+        wgt = weights[g] / vol
+        for i in range(6):
+            stress[p, i] += wgt * g_stress[r, g, i]
+        for i in range(nh):
+            history[p, i] += wgt * g_history[r, g, i]
+
+
 @numba.njit(cache=True)
 def selective_forces(points, geometry, state, gauss_state, materials, controls, force, scratch):
     """The selectively reduced FE loop over ``points`` (cells), scattering nodal forces into ``force`` (N).
@@ -179,7 +196,6 @@ def selective_forces(points, geometry, state, gauss_state, materials, controls, 
     det = scratch[_DET:_DET + 8]
     sbuf = scratch[_SBUF:_SBUF + 6]
     dbuf = scratch[_DBUF:_DBUF + 6]
-    nh = history.shape[1]
     e_int = 0.0
     e_bv = 0.0
     dt_min = np.inf
@@ -244,10 +260,6 @@ def selective_forces(points, geometry, state, gauss_state, materials, controls, 
         if not vol > 0.0:
             return e_int, 0.0, e_bv, dt_min, dt_point, p, FAIL_VOLUME
         p_bar = p_sum / vol
-        for i in range(6):
-            stress[p, i] = 0.0
-        for i in range(nh):
-            history[p, i] = 0.0
         for n in range(8):
             f0 = f1 = f2 = 0.0
             b0 = b1 = b2 = 0.0                       # dV/dx_I = sum_g det_g grad N_I(g)
@@ -266,12 +278,7 @@ def selective_forces(points, geometry, state, gauss_state, materials, controls, 
             deposit(force, node, 1, f1 + p_bar * b1, 3)
             deposit(force, node, 2, f2 + p_bar * b2, 3)
         # ---- the cell as one point: volume-weighted means, for output, erosion and conversion
-        for g in range(8):
-            wgt = det[g] / vol
-            for i in range(6):
-                stress[p, i] += wgt * g_stress[r, g, i]
-            for i in range(nh):
-                history[p, i] += wgt * g_history[r, g, i]
+        write_cell_means(stress, history, p, g_stress, g_history, r, det, vol)
         volume[p] = vol
         # ---- stable step: L = V / A_max with the largest wave speed of the eight points
         length = vol / max_face_area(xe)
