@@ -104,6 +104,39 @@ def cavity_pressure_factor(youngs_modulus: float, poissons_ratio: float, yield_s
     return 2.0 / 3.0 * (1.0 + math.log(youngs_modulus / (3.0 * (1.0 - poissons_ratio) * yield_stress)))
 
 
+def hill_cavity_radius_ratio(pressure: float, youngs_modulus: float, poissons_ratio: float,
+                             yield_stress: float) -> float:
+    """Quasi-static cavity radius over its initial radius, a / a0, at cavity pressure p (Pa) (-).
+
+    Hill's (1950) expansion of a spherical cavity from a0 in an infinite elastic-perfectly plastic (von
+    Mises) solid: elastic until p = 2Y/3 (``a / a0 = 1 + p / (4 G)``), then a plastic zone a < r < c with
+    ``p = 2Y/3 (1 + ln(beta (1 - (a0 / a)^3)))``, ``beta = E / (3 (1 - nu) Y)`` (volume conserved in the
+    plastic zone, its compressibility through the factor 3 (1 - nu); the two branches meet to 1e-3 in a / a0
+    for nu near 1/2); the limit is the A Y of
+    :func:`cavity_pressure_factor`, where a / a0 grows without bound (returns inf at and above it).
+    """
+    shear = youngs_modulus / (2.0 * (1.0 + poissons_ratio))
+    onset = 2.0 * yield_stress / 3.0
+    beta = youngs_modulus / (3.0 * (1.0 - poissons_ratio) * yield_stress)
+    if pressure <= onset:
+        return 1.0 + pressure / (4.0 * shear)
+    share = math.exp(1.5 * pressure / yield_stress - 1.0) / beta
+    return math.inf if share >= 1.0 else (1.0 - share) ** (-1.0 / 3.0)
+
+
+def hill_cavity_pressure(radius_ratio: float, youngs_modulus: float, poissons_ratio: float,
+                         yield_stress: float) -> float:
+    """Quasi-static cavity pressure (Pa) at a / a0 = ``radius_ratio`` >= 1: the inverse of
+    :func:`hill_cavity_radius_ratio` (its elastic branch, then its plastic one)."""
+    shear = youngs_modulus / (2.0 * (1.0 + poissons_ratio))
+    onset = 2.0 * yield_stress / 3.0
+    elastic = 4.0 * shear * (radius_ratio - 1.0)
+    if elastic <= onset:
+        return elastic
+    beta = youngs_modulus / (3.0 * (1.0 - poissons_ratio) * yield_stress)
+    return max(onset, onset * (1.0 + math.log(beta * (1.0 - radius_ratio ** -3))))
+
+
 def cavity_expansion_depth(mass: float, diameter: float, crh: float, density: float, youngs_modulus: float,
                            poissons_ratio: float, yield_stress: float, velocity: float, inertia: float = 1.5) -> float:
     """Tip depth P (m) of a rigid, frictionless ogive rod in an elastic-perfectly plastic target (module docstring).
