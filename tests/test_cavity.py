@@ -122,6 +122,35 @@ def test_fixed_outer_sphere_is_stiffer(tmp_path, quick_run):
     assert s["radius_ratio_end"] < free["radius_ratio_end"]
 
 
+RK = dict(QUICK, method="rk", rk_integration="selective", hourglass=0.0)
+
+
+def test_rk_points_follow_lame_in_the_elastic_range(tmp_path):
+    """Every cell off the symmetry planes an RK point with eight Gauss rows, elastic range (0.15 A Y, below
+    2Y/3): the compliance is Lame's to 8 % (measured 1.060 at 4 cells, 1.030 at 6: softer than the FE cells'
+    0.999, because on this curved mesh the axis-aligned box supports at s = 1.01 hold 33-41 nodes, so the
+    points are not the FE cells, as they are on an axis-aligned regular grid)."""
+    from fecrk.run import run_scene
+    _, result = run_scene("cavity", dict(RK, pressure_ratio=0.15), output_dir=str(tmp_path))
+    s = result.summary
+    assert s["status"] == "completed" and s["rk_points"] > 0
+    assert 1.0 < s["elastic_compliance_over_lame"] < 1.08
+    assert s["energy_error"] < 1e-6
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="RK points on the loaded cavity fold at a / a0 = 1.09-1.14 (FE cells reach "
+                   "1.64): the node at the cubed-sphere's three-cell vertex lags its neighbours (14.6 against 20.8 "
+                   "um already in the elastic range, the RK field there 17.8 um: the nodal values are not the "
+                   "surface) and the follower pressure on the nodal facets deepens the dimple under plastic flow; "
+                   "see docs/penetration.md, session 15")
+def test_rk_points_expand_the_cavity_as_far_as_fe_cells(tmp_path):
+    from fecrk.run import run_scene
+    _, result = run_scene("cavity", RK, output_dir=str(tmp_path))
+    assert result.summary["status"] == "completed"
+    assert result.summary["pressure_over_hill"]["1.2"] < 1.05
+
+
 def test_bad_input_is_refused():
     from fecrk.run import prepare
     from fecrk.scenes import SceneError

@@ -66,6 +66,8 @@ class Cavity(Scene):
                                    "convert where their RK rows are their own nodes, as in the penetration scene)"),
         "pressure_ratio": Field(0.97, float, 0.0, 1.0, open_low=True,
                                 help="peak cavity pressure over Hill's limit A Y (1 would expand without bound)"),
+        "follower": Field(True, bool, help="the cavity pressure follows the current facets (false: it acts on the "
+                                           "reference facets' area vectors)"),
         "ramp_time": Field(1.0e-3, float, 0.0, np.inf, unit="s", help="time of the linear pressure ramp (= t_end "
                            "unless t_end is set)", **POSITIVE),
     }
@@ -136,7 +138,8 @@ class Cavity(Scene):
             model.add_bc(symmetry(np.flatnonzero(np.abs(mesh.X[:, axis]) < tol), name, f"symmetry_{name}",
                                   fe_layer=c["symmetry_fe_layer"]))
         self._cavity_nodes = np.flatnonzero(radius < a0 + tol)
-        model.add_pressure(self.cavity_quads(mesh, radius, a0 + tol), self.pressure, follower=True, name="cavity")
+        model.add_pressure(self.cavity_quads(mesh, radius, a0 + tol), self.pressure, follower=c["follower"],
+                          name="cavity")
         self._curve = []
         self._solver = None
         probes = [("cavity_pressure", "Pa", lambda s: self.pressure(s.t)),
