@@ -95,7 +95,29 @@ def main(argv=None):
              f"formula P = {formula:.4f} m (V1 = V: {simple:.4f} m)  ") +
           f"ratio {depth / formula:.3f}  cells {s['cells']}  steps {s['steps']}  wall {s['wall_s']:.0f} s  "
           f"energy error {s['energy_error']:.2e}  hourglass / internal {hourglass_share:.2f}  status {s['status']}")
+    if args.target == "j2" and s.get("nose_normal_stress"):
+        print_nose_stress(s["nose_normal_stress"], scene.config)
     return depth, formula
+
+
+def print_nose_stress(profile: dict, c: dict) -> None:
+    """The slab's normal stress on each ring of the nose at t_end against cavity expansion's
+    sigma_n = A Y + B rho (V sin alpha)^2 (B = 3/2; sin alpha = u / S on the ogive, u the distance from the
+    shoulder; 1 on the flat tip face): ``--set t_end=...`` picks the moment."""
+    from fecrk.penetration_formulas import _truncated_ogive, cavity_pressure_factor
+    ay = cavity_pressure_factor(c["target_youngs_modulus"], c["target_poissons_ratio"],
+                                c["target_yield_stress"]) * c["target_yield_stress"]
+    S, u_t, _ = _truncated_ogive(c["projectile_diameter"], c["nose_crh"], c["tip_diameter"])
+    V = profile["speed_m_s"]
+    print(f"nose normal stress at t = {profile['time_s'] * 1e3:.3f} ms, V = {V:.1f} m/s (A Y = {ay / 1e6:.0f} MPa):")
+    for at, sigma, force in zip(profile["from_tip_m"], profile["normal_stress_Pa"], profile["axial_force_N"]):
+        if at == "shank":
+            print(f"  shank            simulated {sigma / 1e6:7.1f} MPa  theory     0.0 MPa  axial force {force / 1e3:7.1f} kN")
+            continue
+        sin_a = 1.0 if at == 0.0 else max(u_t - at, 0.0) / S
+        theory = ay + 1.5 * c["density"] * (V * sin_a) ** 2
+        print(f"  {at * 1e3:5.1f} mm behind  simulated {sigma / 1e6:7.1f} MPa  theory {theory / 1e6:7.1f} MPa  "
+              f"ratio {sigma / theory:5.2f}  axial force {force / 1e3:7.1f} kN")
 
 
 if __name__ == "__main__":

@@ -170,7 +170,10 @@ def test_selective_rk_points_carry_the_nose_without_hourglass_energy(j2_selectiv
 @pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 14): with selective FE and RK "
                    "points the 5 mm graded mesh gives 146.7 mm, 1.41 times the 104 mm of cavity-expansion theory "
                    "for this rod (one-point cells: 0.33, the rod thrown back), 3 mm 142.9 mm (1.37): converged in the "
-                   "mesh, off the theory; 10 mm: 1.45 but an energy error of 0.14 from the contact")
+                   "mesh, off the theory; 10 mm: 1.45 but an energy error of 0.14 from the contact. Session 15: the cells "
+                   "meet Hill's cavity curve to 1-3 % (scene cavity) and the middle of the ogive carries the theory's "
+                   "stress; the tip carries 0.15-0.46 of it (the flight line's nodes ride ahead of it) and the rear "
+                   "0.5-0.7 (crater, shoulder)")
 def test_j2_target_depth_within_20_percent_of_cavity_expansion(tmp_path):
     """An elastic-perfectly plastic target, where theory has no fitted constant: on the 5 mm graded mesh
     (26,604 cells, about 4 minutes) the depth within 20 % of the theory with this rod's nose entry."""
@@ -184,6 +187,30 @@ def test_j2_target_depth_within_20_percent_of_cavity_expansion(tmp_path):
     reference = cavity_expansion_depth_entry(0.478, 0.0305, 3.0, 0.3 * 0.0305, 2300.0, 30.0e9, 0.45, 136.0e6, 400.0)
     assert result.summary["energy_error"] <= 0.02 and stopped
     assert depth == pytest.approx(reference, rel=0.2)
+
+
+@pytest.mark.slow
+def test_nose_stress_meets_cavity_expansion_where_the_target_flows_as_assumed(tmp_path):
+    """The 5 mm graded J2 run to 0.4 ms (tip 105 mm deep, 241 m/s): the summary's nose_normal_stress on the
+    middle rings of the ogive (14.3 and 21.4 mm behind the tip) is cavity expansion's A Y + B rho (V sin
+    alpha)^2 to 10 % (measured 1.00, 0.94), and its bands' axial forces add up to the contact force on the
+    projectile (the reversed pair carries nothing here). The tip ring carries 0.15 of the theory and the
+    shoulder 0.53, docs/penetration.md, session 15, says why."""
+    demo = load_demo()
+    values = dict(demo.CASE, **demo.J2_CASE, velocity=400.0, cells_xy=80, cells_z=60, grading_ratio=1.15,
+                  fine_radius=0.045, selective_radius=0.04, blend_size="local", rk_integration="selective",
+                  t_end=0.4e-3)
+    _, result = run_scene("penetration", values, output_dir=str(tmp_path))
+    profile = result.summary["nose_normal_stress"]
+    c = result.summary["config"]
+    ay = cavity_pressure_factor(30.0e9, 0.45, 136.0e6) * 136.0e6
+    S = c["nose_crh"] * c["projectile_diameter"]
+    u_t = profile["from_tip_m"][-2]
+    for k in (2, 3):
+        theory = ay + 1.5 * c["density"] * (profile["speed_m_s"] * (u_t - profile["from_tip_m"][k]) / S) ** 2
+        assert profile["normal_stress_Pa"][k] == pytest.approx(theory, rel=0.1)
+    force = read_history(os.path.join(tmp_path, "history.csv"))["contact_force_z_on_projectile"][-1]
+    assert sum(profile["axial_force_N"]) == pytest.approx(force, rel=0.02)
 
 
 def run_forrestal(tmp_path, *args):

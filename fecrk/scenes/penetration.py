@@ -674,6 +674,7 @@ class Penetration(Scene):
             "contact_energy_split_whole_J": [{k: m * val for k, val in pair.items()}
                                              for pair in result.summary.get("contact_energy_split_J", [])],
             "dt_set_by_steps": dict(mon.dt_owner_steps),
+            "nose_normal_stress": self.nose_normal_stress(solver),
         }
         if "spent_points" not in result.summary:
             out["spent_points"] = 0
@@ -693,6 +694,54 @@ class Penetration(Scene):
             if comm.rank == 0:
                 out["section_picture_times_s"] = self._write_section(result.output_dir)
         return out
+
+    def nose_normal_stress(self, solver) -> dict:
+        """The slab's normal stress on the projectile's nose at the end of the run, ring by ring from the tip.
+
+        From the primary contact pair (slab nodes on the projectile's skin facets; the reversed pair's forces,
+        the projectile's nodes on the slab's top facets, are not included): the pair's forces on the skin
+        nodes, summed over ranks, against the nodes' area vectors (a quarter of each adjacent facet's). One
+        band per node ring of the nose (the tip face with the tip ring, then each station of
+        ``meshes/projectile.py``, split half way between stations, by axial distance behind the most
+        advanced node along the flight direction) and one for the shank behind. Per band: ``from_tip_m``
+        its ring's distance behind the tip, ``normal_stress_Pa`` = -sum(f . n) / sum |A| (compression
+        positive), ``axial_force_N`` the resisting force along the flight line (whole model). For a
+        comparison with cavity-expansion theory (``demos/forrestal.py --target j2``)."""
+        from mpi4py import MPI
+
+        from fecrk.contact import PenaltyContact
+        from fecrk.meshes.projectile import nose_stations
+        contact = next((k for k in solver.contributors if isinstance(k, PenaltyContact)), None)
+        if contact is None:
+            return {}
+        c = self.config
+        surface = contact.pairs[0].surface
+        x, quads = surface.x, surface.quads
+        forces = np.empty((x.shape[0], 3))
+        solver.comm.Allreduce(np.ascontiguousarray(surface.forces[:, :3]), forces, op=MPI.SUM)
+        area = np.zeros((x.shape[0], 3))
+        a = 0.5 * np.cross(x[quads[:, 2]] - x[quads[:, 0]], x[quads[:, 3]] - x[quads[:, 1]])
+        for k in range(4):
+            np.add.at(area, quads[:, k], 0.25 * a)
+        outward = np.sign(np.einsum("ij,ij->i", area, x - x.mean(axis=0)))
+        area *= np.where(outward == 0, 1.0, outward)[:, None]
+        size = np.linalg.norm(area, axis=1)
+        normal = -np.einsum("ij,ij->i", forces, area) / np.maximum(size, 1e-300)
+        d = self.flight_direction()
+        behind = float(np.max(x @ d)) - x @ d
+        rings = ([0.0] if c["nose"] == "flat" else
+                 [p for p, _ in nose_stations(c["nose"], c["projectile_diameter"], c["nose_length"], self.tip(c),
+                                              c["nose_crh"], c["nose_cells"])])
+        step = rings[-1] - rings[-2] if len(rings) > 1 else c["projectile_diameter"]
+        edges = [-np.inf] + [0.5 * (p + q) for p, q in zip(rings[:-1], rings[1:])] + [rings[-1] + 0.5 * step, np.inf]
+        stress, axial = [], []
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            band = (behind >= lo) & (behind < hi)
+            total = float(np.sum(size[band]))
+            stress.append(float(np.sum(normal[band]) / total) if total > 0 else 0.0)
+            axial.append(-self.multiplicity * float(np.sum(forces[band] @ d)))
+        return {"from_tip_m": rings + ["shank"], "normal_stress_Pa": stress, "axial_force_N": axial,
+                "time_s": float(solver.t), "speed_m_s": float(np.linalg.norm(self.com_velocity(solver)))}
 
     def _write_section(self, directory):
         """penetration_section.png: the y = 0 section (slab and projectile) at two times, from fields.h5."""
