@@ -151,11 +151,28 @@ def test_rk_points_expand_the_cavity_as_far_as_fe_cells(tmp_path):
     assert result.summary["pressure_over_hill"]["1.2"] < 1.05
 
 
+def test_kcc_cavity_pressure_against_forrestal(tmp_path):
+    """K&C concrete of 58.4 MPa (the Forrestal demo's; rate effects off), the ramp to 1.2 S f'c = 633 MPa:
+    Forrestal's S f'c (528 MPa, the quasi-static resistance his formula fits to data) expands the cavity only
+    to a / a0 < 1.1, and the pressure at a / a0 = 1.1 is 1.0-1.15 S f'c (measured 1.05 at 6 cells; the
+    plateau lies near 1.35 S f'c): K&C resists cavity expansion more than the concrete of Forrestal's data."""
+    from fecrk.penetration_formulas import forrestal_s
+    from fecrk.run import run_scene
+    _, result = run_scene("cavity", dict(QUICK, material="kcc", pressure_ratio=1.2), output_dir=str(tmp_path))
+    s = result.summary
+    s_fc = forrestal_s(58.4e6) * 58.4e6
+    assert s["reference_pressure_Pa"] == pytest.approx(s_fc, rel=1e-12)
+    assert 1.0 < s["pressure_at_radius_ratio_Pa"]["1.1"] / s_fc < 1.15
+    assert s["energy_error"] < 1e-3
+
+
 def test_bad_input_is_refused():
     from fecrk.run import prepare
     from fecrk.scenes import SceneError
     with pytest.raises(SceneError, match="pressure_ratio"):
         prepare("cavity", dict(pressure_ratio=1.2))
+    with pytest.raises(SceneError, match="pressure_ratio"):
+        prepare("cavity", dict(material="kcc", pressure_ratio=6.0))
     with pytest.raises(SceneError, match="t_end"):
         prepare("cavity", dict(t_end=2e-3))
     with pytest.raises(SceneError, match="outer"):

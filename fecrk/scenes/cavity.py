@@ -58,14 +58,19 @@ class Cavity(Scene):
         "cells": Field(6, int, 1, 200, help="cells along each edge of the three angular patches (2 cells = 90 deg)"),
         "growth": Field(None, float, 1.0, 10.0, open_low=True,
                         help="ratio of successive layer radii (unset: cells about cubic at every radius)"),
+        "material": Field("j2", str, choices=("j2", "kcc"),
+                          help="j2: von Mises without hardening (against Hill); kcc: K&C concrete of fc, rate effects "
+                               "off (against Forrestal's S f'c, the quasi-static resistance his formula fits)"),
+        "fc": Field(58.4e6, float, 5.0e6, 200.0e6, unit="Pa", help="kcc: unconfined strength f'c"),
         "density": Field(2300.0, float, 0.0, np.inf, unit="kg/m^3", **POSITIVE),
         "youngs_modulus": Field(30.0e9, float, 0.0, np.inf, unit="Pa", help="E", **POSITIVE),
         "poissons_ratio": Field(0.45, float, 0.0, 0.5, open_high=True, help="nu"),
         "yield_stress": Field(136.0e6, float, 0.0, np.inf, unit="Pa", help="Y (von Mises, no hardening)", **POSITIVE),
         "symmetry_fe_layer": Field(False, bool, help="keep the cells on the symmetry planes FE (false: they may "
                                    "convert where their RK rows are their own nodes, as in the penetration scene)"),
-        "pressure_ratio": Field(0.97, float, 0.0, 1.0, open_low=True,
-                                help="peak cavity pressure over Hill's limit A Y (1 would expand without bound)"),
+        "pressure_ratio": Field(0.97, float, 0.0, 5.0, open_low=True,
+                                help="peak cavity pressure over the reference: Hill's limit A Y for j2 (at most 1: "
+                                     "it would expand without bound), Forrestal's S f'c for kcc"),
         "follower": Field(True, bool, help="the cavity pressure follows the current facets (false: it acts on the "
                                            "reference facets' area vectors)"),
         "ramp_time": Field(1.0e-3, float, 0.0, np.inf, unit="s", help="time of the linear pressure ramp (= t_end "
@@ -75,13 +80,19 @@ class Cavity(Scene):
 
     @classmethod
     def check(cls, config):
+        if config["material"] == "j2" and config["pressure_ratio"] > 1.0:
+            raise SceneError(f"pressure_ratio = {config['pressure_ratio']} is outside the allowed range (0, 1] with "
+                             "material = 'j2' (Hill's limit A Y: the cavity would expand without bound)")
         if config["t_end"] is not None and config["t_end"] > config["ramp_time"]:
             raise SceneError(f"t_end = {config['t_end']} s must not exceed ramp_time = {config['ramp_time']} s "
                              "(the pressure is defined on the ramp only)")
 
     def material(self):
         from fecrk.materials import Steel
+        from fecrk.materials.kcc import KCCConcrete
         c = self.config
+        if c["material"] == "kcc":
+            return KCCConcrete.from_fc(c["fc"], density=c["density"], rate_effects=False)
         return Steel(density=c["density"], youngs_modulus=c["youngs_modulus"], poissons_ratio=c["poissons_ratio"],
                      yield_stress=c["yield_stress"], tangent_modulus=0.0, rate_law="none")
 
@@ -90,10 +101,16 @@ class Cavity(Scene):
         c = self.config
         return cavity_pressure_factor(c["youngs_modulus"], c["poissons_ratio"], c["yield_stress"]) * c["yield_stress"]
 
+    def reference_pressure(self) -> float:
+        """The pressure the ramp is scaled by (Pa): Hill's A Y (j2) or Forrestal's S f'c (kcc)."""
+        from fecrk.penetration_formulas import forrestal_s
+        c = self.config
+        return self.limit_pressure() if c["material"] == "j2" else forrestal_s(c["fc"]) * c["fc"]
+
     def pressure(self, t: float) -> float:
         """Cavity pressure at time t (Pa)."""
         c = self.config
-        return c["pressure_ratio"] * self.limit_pressure() * min(max(t / c["ramp_time"], 0.0), 1.0)
+        return c["pressure_ratio"] * self.reference_pressure() * min(max(t / c["ramp_time"], 0.0), 1.0)
 
     def hill_pressure(self, radius_ratio: float) -> float:
         c = self.config
@@ -170,13 +187,16 @@ class Cavity(Scene):
         self.cavity_radius(solver)
         p, a = (np.array(v) for v in zip(*self._curve))
         ratio = a / a0
-        out = {"hill_limit_pressure_Pa": self.limit_pressure(), "radius_ratio_end": float(ratio[-1]),
+        j2 = c["material"] == "j2"
+        out = {"reference_pressure_Pa": self.reference_pressure(), "radius_ratio_end": float(ratio[-1]),
                "pressure_end_Pa": float(p[-1]),
                "kinetic_to_internal_end": result.summary["energies"]["kinetic"] / result.summary["energies"]["internal"],
-               "pressure_over_hill_end": float(p[-1] / self.hill_pressure(float(ratio[-1]))),
-               "pressure_over_hill": {}}
+               "pressure_at_radius_ratio_Pa": {}}
+        if j2:
+            out.update(hill_limit_pressure_Pa=self.limit_pressure(), pressure_over_hill={},
+                       pressure_over_hill_end=float(p[-1] / self.hill_pressure(float(ratio[-1]))))
         elastic = (p > 0) & (p < 0.5 * 2.0 / 3.0 * c["yield_stress"])
-        if np.count_nonzero(elastic) >= 2:
+        if j2 and np.count_nonzero(elastic) >= 2:
             slope = float(np.polyfit(p[elastic], ratio[elastic] - 1.0, 1)[0])
             out["elastic_compliance_over_lame"] = slope / self.lame_compliance()
         grows = np.maximum.accumulate(ratio)
@@ -185,8 +205,10 @@ class Cavity(Scene):
             if 0 < k < ratio.size:
                 w = (target - grows[k - 1]) / (grows[k] - grows[k - 1])
                 reached = (1 - w) * p[k - 1] + w * p[k]
-                out["pressure_over_hill"][f"{target:g}"] = float(reached / self.hill_pressure(target))
-        if result.output_dir and solver.comm.rank == 0:
+                out["pressure_at_radius_ratio_Pa"][f"{target:g}"] = float(reached)
+                if j2:
+                    out["pressure_over_hill"][f"{target:g}"] = float(reached / self.hill_pressure(target))
+        if result.output_dir and solver.comm.rank == 0 and j2:
             self._plot(p, ratio, result.output_dir, solver.options)
         return out
 
