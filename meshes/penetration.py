@@ -59,7 +59,8 @@ def _read_body(groups: dict) -> dict:
     return body
 
 
-def build_penetration(slab: dict = None, projectile: dict = None, gap: float = 0.05, obliquity_deg: float = 0.0):
+def build_penetration(slab: dict = None, projectile: dict = None, gap: float = 0.05, obliquity_deg: float = 0.0,
+                      slab_offset=(0.0, 0.0)):
     """Mesh slab and projectile (each by its builder, in its own model) and merge them into the model
     ``"penetration"``, which is left current (pass it to ``fecrk.dolfinx_compat.mesh_from_gmsh``).
 
@@ -70,6 +71,8 @@ def build_penetration(slab: dict = None, projectile: dict = None, gap: float = 0
             ``half`` are set here).
         gap: distance (m) from the projectile's nearest point to the slab's top face along the flight
             direction, > 0.
+        slab_offset: (dx, dy) (m) the slab (and its bars) is moved by, so that the flight line through (0, 0)
+            can miss the slab's grid lines (whole model only: quarter and half need the slab's centre planes).
         obliquity_deg: angle of the flight direction to the slab normal (degrees), in [0, 90); not 0
             needs the half (``slab["half"]``) or the whole model.
 
@@ -97,6 +100,12 @@ def build_penetration(slab: dict = None, projectile: dict = None, gap: float = 0
     if a and quarter:
         raise ValueError("an oblique impact (obliquity_deg > 0) has one symmetry plane: use half or the whole, "
                          "not quarter")
+    offset = np.array([float(slab_offset[0]), float(slab_offset[1]), 0.0])
+    if not np.all(np.isfinite(offset)):
+        raise ValueError(f"slab_offset = {tuple(slab_offset)!r} must be two finite lengths (m)")
+    if np.any(offset != 0.0) and (quarter or half):
+        raise ValueError(f"slab_offset = {tuple(slab_offset)!r} needs the whole model: a quarter or half model's "
+                         "symmetry planes are the slab's centre planes")
     if any(k in projectile for k in ("tip", "quarter", "half", "tilt_deg")):
         raise ValueError("build_penetration places the projectile itself: do not pass tip, tilt_deg, quarter or half")
     # nearest point: the lowest node of the nose stations after the tilt (the rim on the +x side)
@@ -113,8 +122,10 @@ def build_penetration(slab: dict = None, projectile: dict = None, gap: float = 0
     bodies = []
     gmsh.model.add("penetration-slab")
     sg = build_slab(**slab)
-    segments = rebar_segments()
-    bodies.append(("concrete", _read_body(dict(sg))))
+    segments = rebar_segments() + offset
+    body = _read_body(dict(sg))
+    body["xyz"] = body["xyz"] + offset
+    bodies.append(("concrete", body))
     gmsh.model.add("penetration-projectile")
     pg = build_projectile(**projectile)
     bodies.append(("projectile", _read_body(pg)))

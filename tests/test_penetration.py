@@ -18,6 +18,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from mpi4py import MPI
 
@@ -127,6 +128,27 @@ def test_graded_slab_keeps_the_fine_cells_under_the_projectile(coarse, tmp_path)
     assert s["t_impact_s"] < 2.0e-4 and s["peak_contact_force_N"] > 0.0
 
 
+def test_slab_offset_takes_the_nodes_off_the_flight_line(tmp_path):
+    """symmetry = none with slab_offset = half a cell: no slab node lies on the flight line (the nodes nearest
+    it are the four corners of the cell column it crosses, h / sqrt(2) away), the slab's clamped edges moved
+    with it (the mass is exact and the run goes through the impact)."""
+    h = 1.2192 / 32
+    solver, result = run_scene("penetration", dict(COARSE, symmetry="none", slab_offset=0.5 * h, t_end=1.0e-4),
+                               output_dir=str(tmp_path), comm=MPI.COMM_SELF)
+    s = result.summary
+    assert s["status"] == "completed" and s["mass_error"] <= 1e-12
+    X = solver.mesh.X
+    slab = X[:, 2] <= 0.1016 + 1e-9
+    r = np.hypot(X[slab, 0], X[slab, 1])
+    assert r.min() == pytest.approx(h / math.sqrt(2), rel=1e-9)
+    lo, hi = X[slab].min(axis=0), X[slab].max(axis=0)
+    assert lo[:2] == pytest.approx([-0.6096 + 0.5 * h] * 2, rel=1e-12)
+    assert hi[:2] == pytest.approx([0.6096 + 0.5 * h] * 2, rel=1e-12)
+    clamped = [bc for bc in solver.model.bcs if bc.name == "clamped_edges"][0].nodes
+    assert clamped.size == np.count_nonzero(slab & ((np.abs(np.abs(X[:, 0] - 0.5 * h) - 0.6096) < 1e-9)
+                                                    | (np.abs(np.abs(X[:, 1] - 0.5 * h) - 0.6096) < 1e-9)))
+
+
 @pytest.mark.mpi
 def test_two_ranks_agree_with_one(coarse, tmp_path):
     """The coarse case on 2 ranks (fecrk run under mpirun) gives the serial run's results, with the scene's
@@ -167,6 +189,8 @@ def test_two_ranks_agree_with_one(coarse, tmp_path):
     (dict(selective_calibres=-1.0), "selective_calibres"),
     (dict(integration="full"), "integration"),
     (dict(blend_size="smallest"), "blend_size"),
+    (dict(slab_offset=0.01), "slab_offset"),
+    (dict(slab_offset=0.01, obliquity_deg=0.0, symmetry="quarter"), "slab_offset"),
 ])
 def test_bad_input_named(values, field):
     with pytest.raises(SceneError, match=field):

@@ -225,6 +225,9 @@ class Penetration(Scene):
                      help="the projectile's nearest point to the slab's top face along the flight direction "
                           "(None: the least that keeps the coupled method's blending and RK rows off the "
                           "projectile, see the scene doc)"),
+        "slab_offset": Field(0.0, float, -0.5, 0.5, unit="m",
+                             help="the slab is moved by this in x and in y (whole model only): half a cell puts the "
+                                  "flight line through a column of cell centres, so that no slab node lies on it"),
         # contact
         "friction": Field(0.1, float, 0.0, 2.0, help="Coulomb friction coefficient projectile / slab"),
         "sofscl": Field(0.5, float, 0.0, 10.0, open_low=True,
@@ -260,6 +263,10 @@ class Penetration(Scene):
     @classmethod
     def check(cls, config):
         c = config
+        if c["slab_offset"] != 0.0 and cls.resolved_symmetry(c) != "none":
+            raise SceneError(f"slab_offset = {c['slab_offset']!r} is outside the allowed range {{0}} with symmetry = "
+                             f"{cls.resolved_symmetry(c)!r}: the symmetry planes are the slab's centre planes; use "
+                             "symmetry = none")
         if c["obliquity_deg"] != 0.0 and c["symmetry"] == "quarter":
             raise SceneError(f"symmetry = 'quarter' is not allowed with obliquity_deg = {c['obliquity_deg']!r}: an "
                              "oblique impact has one symmetry plane (the plane of the velocity); use symmetry = "
@@ -393,7 +400,8 @@ class Penetration(Scene):
                             tip_diameter=self.tip(c), circumferential_cells=c["circumferential_cells"],
                             radial_cells=c["radial_cells"], body_cells=c["body_cells"], nose_cells=c["nose_cells"],
                             nose=c["nose"], crh=c["nose_crh"])
-                data = build_penetration(slab, proj, gap=gap, obliquity_deg=c["obliquity_deg"])
+                data = build_penetration(slab, proj, gap=gap, obliquity_deg=c["obliquity_deg"],
+                                         slab_offset=(c["slab_offset"], c["slab_offset"]))
             groups, segs, info = comm.bcast(data, root=0)
             owner = angular_sectors((0.0, 0.0)) if c["decomposition"] == "sectors" else None
             msh, cell_tags, facet_tags = compat.mesh_from_gmsh(comm, gmsh.model, rank=0, gdim=3, cell_owner=owner)
@@ -485,8 +493,9 @@ class Penetration(Scene):
         is_proj |= X[:, 2] > above
         self._is_proj = is_proj
         slab_nodes = ~is_proj
-        clamped = np.flatnonzero(slab_nodes & ((np.abs(np.abs(X[:, 0]) - L / 2) < tol)
-                                               | (np.abs(np.abs(X[:, 1]) - W / 2) < tol)))
+        off = c["slab_offset"]
+        clamped = np.flatnonzero(slab_nodes & ((np.abs(np.abs(X[:, 0] - off) - L / 2) < tol)
+                                               | (np.abs(np.abs(X[:, 1] - off) - W / 2) < tol)))
         model.add_bc(fixed(clamped, "xyz", "clamped_edges"))
         sym = self.resolved_symmetry(c)
         if sym != "none":
