@@ -256,7 +256,9 @@ def test_forrestal_case_coarse_conserves(tmp_path):
 @pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 14): on the 5 mm graded mesh, with "
                    "selective FE and RK points, 85.5 mm against Forrestal's 126.5 mm (0.68), energy error 6e-3 "
                    "(one-point cells: 18 mm, thrown back); the uniform 10 mm mesh reaches 144 mm (1.14) only with "
-                   "an energy error of 2.8e-2 from its contact")
+                   "an energy error of 2.8e-2 from its contact. Session 15: K&C of this f'c resists quasi-static cavity "
+                   "expansion about 1.35 times Forrestal's S f'c (scene cavity, rate effects off), the rate effects "
+                   "add to that, and the flat tip's deficit works the other way")
 def test_forrestal_depth_within_20_percent(tmp_path):
     """demos/forrestal.py at 400 m/s on the 5 mm graded mesh (26,604 cells; about 7 minutes): the depth within
     20 % of Forrestal et al. (1994), with the energy kept to the issue's 2 % (a depth bought with created
