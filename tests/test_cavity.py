@@ -193,3 +193,19 @@ def test_two_ranks_give_the_serial_cavity(tmp_path):
     assert len(h1["time"]) == len(h2["time"])
     for key in ("time", "cavity_radius", "internal", "kinetic"):
         np.testing.assert_allclose(h2[key], h1[key], rtol=1e-9, atol=1e-12 * np.max(np.abs(h1[key])))
+
+
+def test_restart_keeps_the_whole_curve(tmp_path, quick_run):
+    """Stopped half way and resumed from the checkpoint into the same folder (the README's way): the summary's
+    comparison uses the whole history: the final radius is the uninterrupted run's to the bit, the compliance and
+    the pressures over Hill's to 1e-3 (the first part's rows are sampled at its own, shorter, history interval)."""
+    from fecrk.run import run_scene
+    _, full = quick_run
+    run_scene("cavity", dict(QUICK, t_end=5e-4), output_dir=str(tmp_path))
+    _, second = run_scene("cavity", QUICK, output_dir=str(tmp_path), restart=str(tmp_path / "checkpoint"))
+    assert second.summary["radius_ratio_end"] == full.summary["radius_ratio_end"]
+    assert second.summary["elastic_compliance_over_lame"] == pytest.approx(full.summary["elastic_compliance_over_lame"],
+                                                                           rel=1e-3)
+    assert second.summary["pressure_over_hill"].keys() == full.summary["pressure_over_hill"].keys()
+    for key, value in full.summary["pressure_over_hill"].items():
+        assert second.summary["pressure_over_hill"][key] == pytest.approx(value, rel=1e-3)

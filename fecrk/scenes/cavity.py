@@ -186,6 +186,10 @@ class Cavity(Scene):
         a0 = c["cavity_radius"]
         self.cavity_radius(solver)
         p, a = (np.array(v) for v in zip(*self._curve))
+        if result.output_dir:         # the whole run's curve, also after a restart (the probe's list starts there)
+            from fecrk import io
+            h = io.read_history(os.path.join(result.output_dir, "history.csv"))
+            p, a = np.append(h["cavity_pressure"], p[-1]), np.append(h["cavity_radius"], a[-1])
         ratio = a / a0
         j2 = c["material"] == "j2"
         out = {"reference_pressure_Pa": self.reference_pressure(), "radius_ratio_end": float(ratio[-1]),
