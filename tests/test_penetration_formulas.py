@@ -166,6 +166,11 @@ def test_selective_rk_points_carry_the_nose_without_hourglass_energy(j2_selectiv
     assert s["energy_error"] <= 0.02
 
 
+#: the 5 mm graded mesh of the slow depth checks (26,604 cells), selective FE and RK points near the axis
+GRADED_5MM = dict(cells_xy=80, cells_z=60, grading_ratio=1.15, fine_radius=0.045, selective_radius=0.04,
+                  blend_size="local", rk_integration="selective")
+
+
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 14): with selective FE and RK "
                    "points the 5 mm graded mesh gives 146.7 mm, 1.41 times the 104 mm of cavity-expansion theory "
@@ -178,9 +183,7 @@ def test_j2_target_depth_within_20_percent_of_cavity_expansion(tmp_path):
     """An elastic-perfectly plastic target, where theory has no fitted constant: on the 5 mm graded mesh
     (26,604 cells, about 4 minutes) the depth within 20 % of the theory with this rod's nose entry."""
     demo = load_demo()
-    values = dict(demo.CASE, **demo.J2_CASE, velocity=400.0, cells_xy=80, cells_z=60, grading_ratio=1.15,
-                  fine_radius=0.045, selective_radius=0.04, blend_size="local", rk_integration="selective",
-                  t_end=0.9e-3)
+    values = dict(demo.CASE, **demo.J2_CASE, **GRADED_5MM, velocity=400.0, t_end=0.9e-3)
     _, result = run_scene("penetration", values, output_dir=str(tmp_path))
     depth, _, stopped = demo.simulated_depth(read_history(os.path.join(tmp_path, "history.csv")),
                                              demo.CASE["thickness"])
@@ -197,9 +200,7 @@ def test_nose_stress_meets_cavity_expansion_where_the_target_flows_as_assumed(tm
     projectile (the reversed pair carries nothing here). The tip ring carries 0.15 of the theory and the
     shoulder 0.53, docs/penetration.md, session 15, says why."""
     demo = load_demo()
-    values = dict(demo.CASE, **demo.J2_CASE, velocity=400.0, cells_xy=80, cells_z=60, grading_ratio=1.15,
-                  fine_radius=0.045, selective_radius=0.04, blend_size="local", rk_integration="selective",
-                  t_end=0.4e-3)
+    values = dict(demo.CASE, **demo.J2_CASE, **GRADED_5MM, velocity=400.0, t_end=0.4e-3)
     _, result = run_scene("penetration", values, output_dir=str(tmp_path))
     profile = result.summary["nose_normal_stress"]
     c = result.summary["config"]
