@@ -60,6 +60,27 @@ def run_cli(*args, ranks=1, timeout=600):
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=mpi_env())
 
 
+def serial_and_two_rank_histories(tmp_path, args):
+    """Run ``fecrk *args`` on one rank (into tmp_path/one) and on two (tmp_path/two); check both succeeded
+    and wrote as many history rows; return (one-rank history, two-rank history)."""
+    from fecrk.io import read_history
+    r1 = run_cli(*args, "--out", str(tmp_path / "one"))
+    r2 = run_cli(*args, "--out", str(tmp_path / "two"), ranks=2)
+    assert r1.returncode == 0 and r2.returncode == 0, r1.stderr + r2.stderr
+    h1 = read_history(tmp_path / "one" / "history.csv")
+    h2 = read_history(tmp_path / "two" / "history.csv")
+    assert len(h1["time"]) == len(h2["time"])
+    return h1, h2
+
+
+def assert_same_history(h1, h2, keys, rtol, atol_scale):
+    """Each column in ``keys`` of h2 equals h1's to ``rtol``, with an absolute floor of ``atol_scale`` times the
+    column's largest magnitude (a column passing through zero is not judged at its near-zero values)."""
+    import numpy as np
+    for key in keys:
+        np.testing.assert_allclose(h2[key], h1[key], rtol=rtol, atol=atol_scale * np.max(np.abs(h1[key])))
+
+
 def small_cylinder_mesh():
     """The irregular O-grid test cylinder (0.1 m x 0.1 m, 2 x 4 x 16 cells) as fecrk MeshData, serial."""
     import gmsh

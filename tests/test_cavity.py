@@ -182,17 +182,10 @@ def test_bad_input_is_refused():
 @pytest.mark.mpi
 def test_two_ranks_give_the_serial_cavity(tmp_path):
     """mpirun -n 2 fecrk run cavity: the serial history of the cavity radius to round-off."""
-    from conftest import run_cli
-    from fecrk.io import read_history
+    from conftest import assert_same_history, serial_and_two_rank_histories
     args = ["run", "cavity", "--set", "cells=3", "--set", "ramp_time=4e-4", "--set", "progress_interval=0"]
-    r1 = run_cli(*args, "--out", str(tmp_path / "one"))
-    r2 = run_cli(*args, "--out", str(tmp_path / "two"), ranks=2)
-    assert r1.returncode == 0 and r2.returncode == 0, r2.stderr
-    h1 = read_history(tmp_path / "one" / "history.csv")
-    h2 = read_history(tmp_path / "two" / "history.csv")
-    assert len(h1["time"]) == len(h2["time"])
-    for key in ("time", "cavity_radius", "internal", "kinetic"):
-        np.testing.assert_allclose(h2[key], h1[key], rtol=1e-9, atol=1e-12 * np.max(np.abs(h1[key])))
+    h1, h2 = serial_and_two_rank_histories(tmp_path, args)
+    assert_same_history(h1, h2, ("time", "cavity_radius", "internal", "kinetic"), rtol=1e-9, atol_scale=1e-12)
 
 
 def test_restart_keeps_the_whole_curve(tmp_path, quick_run):

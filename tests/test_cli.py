@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import assert_same_history, run_cli, serial_and_two_rank_histories
 from fecrk.io import read_history
 
 
@@ -45,14 +45,8 @@ def test_list_and_toml_scene(tmp_path):
 def test_two_ranks_give_the_serial_history(tmp_path):
     """mpirun -n 2 fecrk run wave-bar: the same history as one rank, to round-off."""
     args = ["run", "wave-bar", "--set", "cells=60", "--set", "progress_interval=0"]
-    r1 = run_cli(*args, "--out", str(tmp_path / "one"))
-    r2 = run_cli(*args, "--out", str(tmp_path / "two"), ranks=2)
-    assert r1.returncode == 0 and r2.returncode == 0, r2.stderr
-    h1 = read_history(tmp_path / "one" / "history.csv")
-    h2 = read_history(tmp_path / "two" / "history.csv")
-    assert len(h1["time"]) == len(h2["time"])
-    for key in ("time", "kinetic", "internal", "external_work"):
-        np.testing.assert_allclose(h2[key], h1[key], rtol=1e-10, atol=1e-14 * np.max(np.abs(h1[key])))
+    h1, h2 = serial_and_two_rank_histories(tmp_path, args)
+    assert_same_history(h1, h2, ("time", "kinetic", "internal", "external_work"), rtol=1e-10, atol_scale=1e-14)
     s2 = json.load(open(tmp_path / "two" / "summary.json"))
     s1 = json.load(open(tmp_path / "one" / "summary.json"))
     assert s2["ranks"] == 2 and s2["cells"] == s1["cells"] and s2["nodes"] == s1["nodes"]

@@ -257,18 +257,12 @@ def test_restart_of_a_coupled_selective_run(tmp_path):
 @pytest.mark.mpi
 def test_two_ranks_give_the_serial_selective_rk_history(tmp_path):
     """mpirun -n 2 fecrk run hourglass-cube, every point RK with eight Gauss rows: the serial history."""
-    from conftest import run_cli
-    from fecrk.io import read_history
+    from conftest import assert_same_history, serial_and_two_rank_histories
     args = ["run", "hourglass-cube", "--set", "cells=6", "--set", "method=rk", "--set", "rk_integration=selective",
             "--set", "hourglass=0", "--set", "t_end=4e-4", "--set", "progress_interval=0"]
-    r1 = run_cli(*args, "--out", str(tmp_path / "one"))
-    r2 = run_cli(*args, "--out", str(tmp_path / "two"), ranks=2)
-    assert r1.returncode == 0 and r2.returncode == 0, r2.stderr
-    h1 = read_history(tmp_path / "one" / "history.csv")
-    h2 = read_history(tmp_path / "two" / "history.csv")
-    assert len(h1["time"]) == len(h2["time"])
-    for key in ("time", "kinetic", "internal", "external_work", "hourglass_rms"):
-        np.testing.assert_allclose(h2[key], h1[key], rtol=1e-9, atol=1e-12 * np.max(np.abs(h1[key])))
+    h1, h2 = serial_and_two_rank_histories(tmp_path, args)
+    assert_same_history(h1, h2, ("time", "kinetic", "internal", "external_work", "hourglass_rms"), rtol=1e-9,
+                        atol_scale=1e-12)
 
 
 def test_gauss_state_grows_keeps_rows_and_restores():
