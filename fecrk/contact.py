@@ -145,13 +145,14 @@ R_WORK, R_FRICTION, R_ELASTIC, R_PEN, R_PEN_RATIO, R_ACTIVE, R_FORCE, R_OMEGA_DT
 # the contact's stored energy split by cause (J): per slave and step, absorbed work less friction less the change
 # of its springs' elastic energy, by what happened to the slave in the step (see SPLIT_CAUSES)
 (R_S_DEEP_NEW, R_S_DEEP_BACK, R_S_DEEP_OTHER, R_S_SWITCH, R_S_JUMP, R_S_RELEASE_DEEP, R_S_STAYS_ON, R_S_CLOSES,
- R_S_OPENS, R_S_SLIDES_OFF, R_S_REST, R_N_DEEP, R_N_SWITCH, R_N_JUMP, R_N_RELEASE_DEEP) = range(10, 25)
-N_RESULTS = 25
+ R_S_OPENS, R_S_SLIDES_OFF, R_S_REST, R_N_DEEP, R_N_SWITCH, R_N_JUMP, R_N_RELEASE_DEEP, R_N_EDGE) = range(10, 26)
+N_RESULTS = 26
 #: names of the split's energy slots (R_S_DEEP_NEW ...) in the summary's ``<name>_energy_split_J``
 SPLIT_CAUSES = ("activated_deep_new_slave", "activated_deep_came_back", "activated_deep_other", "facet_switch",
                 "penetration_jump", "released_deep", "stays_on", "closes", "opens", "slides_off", "unattributed")
-#: counts of the events (R_N_DEEP ...) in ``<name>_events``
-SPLIT_EVENTS = ("activated_deep", "facet_switches", "penetration_jumps", "released_deep")
+#: counts of the events (R_N_DEEP ...) in ``<name>_events``; ``edge_contacts``: slave-steps in contact with the
+#: closest point on a facet's edge (inside no facet: at a ridge or a valley of the surface)
+SPLIT_EVENTS = ("activated_deep", "facet_switches", "penetration_jumps", "released_deep", "edge_contacts")
 
 # per-slave contact state of the last step (``s_state``)
 S_OPEN, S_ACTIVE, S_TOO_DEEP, S_NEW = 0, 1, 2, 3
@@ -229,15 +230,107 @@ def project_bilinear(px, py, pz, c):
     return xi, eta, sx, sy, sz, nx, ny, nz
 
 
+@numba.njit(cache=True, inline="always")
+def _edge_distance(px, py, pz, mx, quads, f, e):
+    """Squared distance (m^2, inf for a degenerate edge) of p (m) from edge e (corners e -> e + 1) of facet ``f``
+    and the parameter t in [0, 1] of its closest point."""
+    a = quads[f, e]
+    b = quads[f, (e + 1) % 4]
+    ex = mx[b, 0] - mx[a, 0]
+    ey = mx[b, 1] - mx[a, 1]
+    ez = mx[b, 2] - mx[a, 2]
+    ll = ex * ex + ey * ey + ez * ez
+    if not ll > 0.0:
+        return np.inf, 0.0
+    tt = ((px - mx[a, 0]) * ex + (py - mx[a, 1]) * ey + (pz - mx[a, 2]) * ez) / ll
+    tt = min(1.0, max(0.0, tt))
+    rx = px - mx[a, 0] - tt * ex
+    ry = py - mx[a, 1] - tt * ey
+    rz = pz - mx[a, 2] - tt * ez
+    return rx * rx + ry * ry + rz * rz, tt
+
+
+@numba.njit(cache=True, inline="always")
+def _closest_on_edges(px, py, pz, mx, quads, f_nbr, f, shared_only, tol):
+    """Closest point of p (m) on the edges of facet ``f`` (straight: corners e -> e + 1), only those shared with a
+    neighbour when ``shared_only``: (squared distance (m^2, inf if none), edge e, parameter t in [0, 1]).
+
+    Edges whose distance is within ``tol`` (m) of the smallest are ties (two edges equally near, e.g. a node on
+    both symmetry planes beside the corner they meet at): the one with the lowest canonical node pair takes the
+    node, not the first in the facet's corner order nor the one round-off makes nearer, so the choice does not
+    depend on the partition; the gap of the chosen edge is within ``tol`` of the nearest (continuous energy)."""
+    r_min = np.inf
+    for e in range(4):
+        if shared_only and f_nbr[f, e] == -1:
+            continue
+        r2, tt = _edge_distance(px, py, pz, mx, quads, f, e)
+        if r2 < r_min * r_min:
+            r_min = np.sqrt(r2)
+    best_r2 = np.inf
+    be = 0
+    bt = 0.0
+    lo_key = -1
+    hi_key = -1
+    if not r_min < np.inf:
+        return best_r2, be, bt
+    for e in range(4):
+        if shared_only and f_nbr[f, e] == -1:
+            continue
+        r2, tt = _edge_distance(px, py, pz, mx, quads, f, e)
+        if not np.sqrt(r2) <= r_min + tol:
+            continue
+        a = quads[f, e]
+        b = quads[f, (e + 1) % 4]
+        lo = min(a, b)
+        hi = max(a, b)
+        if lo_key < 0 or lo < lo_key or (lo == lo_key and hi < hi_key):
+            lo_key = lo
+            hi_key = hi
+            best_r2 = r2
+            be = e
+            bt = tt
+    return best_r2, be, bt
+
+
+@numba.njit(cache=True, inline="always")
+def _edge_parameters(e, t):
+    """(xi, eta) of the point at t in [0, 1] along edge e (corners e -> e + 1 mod 4, cyclic order)."""
+    if e == 0:
+        return -1.0 + 2.0 * t, -1.0
+    if e == 1:
+        return 1.0, -1.0 + 2.0 * t
+    if e == 2:
+        return 1.0 - 2.0 * t, 1.0
+    return -1.0, 1.0 - 2.0 * t
+
+
+@numba.njit(cache=True, inline="always")
+def _centre_normal(mx, quads, g):
+    """x_xi x x_eta (unnormalised, outward) of facet ``g`` at its centre (x4 scale: the diagonals' cross product)."""
+    g0 = quads[g, 0]
+    g1 = quads[g, 1]
+    g2 = quads[g, 2]
+    g3 = quads[g, 3]
+    ux = mx[g2, 0] - mx[g0, 0]
+    uy = mx[g2, 1] - mx[g0, 1]
+    uz = mx[g2, 2] - mx[g0, 2]
+    wx = mx[g3, 0] - mx[g1, 0]
+    wy = mx[g3, 1] - mx[g1, 1]
+    wz = mx[g3, 2] - mx[g1, 2]
+    return uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+
+
 @numba.njit(cache=True)
-def pair_forces(x, v, f_int, slaves, thick, m_slave, mx, mv, m_master, quads, f_size, f_mass, f_k,
+def pair_forces(x, v, f_int, slaves, thick, m_slave, mx, mv, m_master, quads, f_size, f_mass, f_k, f_nbr,
                 cand_off, cand, ctl, dt, ft, fs_old, fm, fm_old, s_gap, s_fn, s_facet, s_offset, s_track, s_state,
                 corners, res):
     """Penalty forces of one pair for the current ``x`` (m) and ``v`` (m/s); see the module docstring.
 
     Slaves: ``slaves`` (ns,) owned local node indices, ``thick`` (m), ``m_slave`` (kg). Master
     (replicated): ``mx``, ``mv`` (nm, 3), ``m_master`` (kg), ``quads`` (nf, 4) indices into them,
-    ``f_size`` (m, sqrt of the area), ``f_mass`` (kg), ``f_k`` (soft = 0 stiffness, N/m). Candidates:
+    ``f_size`` (m, sqrt of the area), ``f_mass`` (kg), ``f_k`` (soft = 0 stiffness, N/m), ``f_nbr`` (nf, 4)
+    the facet across each edge (corners e, e + 1; -1: an open edge; -2 - k: the facet's mirror image in a
+    symmetry plane normal to axis k; :func:`facet_neighbours`). Candidates:
     ``cand[cand_off[i]:cand_off[i+1]]`` facets of slave i. ``ctl``: controls (C_*). State, updated:
     ``ft`` (ns, 3) tangential force on the slave (N), ``fs_old`` (ns, 3) last force on the slave (N),
     ``fm`` (nm, 3) this step's forces on master nodes (N, written; (nm, 9) bins with exact sums), ``fm_old``
@@ -306,9 +399,24 @@ def pair_forces(x, v, f_int, slaves, thick, m_slave, mx, mv, m_master, quads, f_
             if abs(xi) > lim or abs(eta) > lim:
                 continue
             d = (px - cx) * nx + (py - cy) * ny + (pz - cz) * nz
+            if abs(xi) > 1.0 or abs(eta) > 1.0:
+                # in the tolerance band beyond an edge: the closest point of the facet is on that edge, and
+                # the distance to it (not to the plane) is what the neighbour's edge contact continues
+                r2, e, tt = _closest_on_edges(px, py, pz, mx, quads, f_nbr, f, False, 1e-9 * f_size[f])
+                xi, eta = _edge_parameters(e, tt)
+                cx, cy, cz, ax, ay, az, bx_, by_, bz_ = _bilinear_point_and_tangents(corners, xi, eta)
+                r = np.sqrt(r2)
+                sg = 1.0 if d >= 0.0 else -1.0
+                if r > 1e-12 * f_size[f]:
+                    nx = sg * (px - cx) / r
+                    ny = sg * (py - cy) / r
+                    nz = sg * (pz - cz) / r
+                d = sg * r
             if not np.isfinite(d):
                 continue                    # a diverged node or facet takes no contact
-            if best < 0 or abs(d) < abs(best_d):
+            # near-ties (a node in the tolerance bands of two facets is at the same distance from their shared
+            # edge, to round-off) go to the first facet, so that round-off cannot flip the choice
+            if best < 0 or abs(d) < abs(best_d) - 1e-9 * f_size[f]:
                 best = f
                 best_d = d
                 bxi = xi
@@ -316,6 +424,79 @@ def pair_forces(x, v, f_int, slaves, thick, m_slave, mx, mv, m_master, quads, f_
                 bnx = nx
                 bny = ny
                 bnz = nz
+        on_edge = False
+        if best < 0:
+            # inside no facet: outside a convex ridge (a node with thickness) or behind a concave valley of the
+            # surface, the gap between the facets' prisms. As LS-DYNA's nearest segment, the closest point is
+            # then on the boundary of the nearest facet: on an edge it shares with a neighbour or with its own
+            # mirror image (an edge on a symmetry plane); an open edge, where the surface ends, takes none. The
+            # distance to that point continues the distance in the neighbouring prisms (equal on their
+            # borders), so the spring is not dropped while loaded
+            best_r2 = np.inf
+            be = 0
+            bt = 0.0
+            for k in range(cand_off[i], cand_off[i + 1]):
+                f = cand[k]
+                near = True
+                for d in range(3):
+                    c0 = mx[quads[f, 0], d]
+                    c1 = mx[quads[f, 1], d]
+                    c2 = mx[quads[f, 2], d]
+                    c3 = mx[quads[f, 3], d]
+                    pd = x[s, d]
+                    if (pd < min(min(c0, c1), min(c2, c3)) - reach_i or pd > max(max(c0, c1), max(c2, c3)) + reach_i):
+                        near = False
+                        break
+                if not near:
+                    continue
+                r2, e, tt = _closest_on_edges(px, py, pz, mx, quads, f_nbr, f, True, 1e-9 * f_size[f])
+                # near-ties within 1e-9 facet sizes (an edge seen from both its facets, equal to round-off) to
+                # the first found, the lower canonical facet index (the candidates come in ascending order)
+                if r2 < np.inf and (best_r2 == np.inf or np.sqrt(r2) < np.sqrt(best_r2) - 1e-9 * f_size[f]):
+                    best_r2 = r2
+                    best = f
+                    be = e
+                    bt = tt
+            if best >= 0:
+                bxi, beta = _edge_parameters(be, bt)
+                for d in range(3):
+                    for a in range(4):
+                        corners[a, d] = mx[quads[best, a], d]
+                cx, cy, cz, ax, ay, az, bx_, by_, bz_ = _bilinear_point_and_tangents(corners, bxi, beta)
+                nx = ay * bz_ - az * by_
+                ny = az * bx_ - ax * bz_
+                nz = ax * by_ - ay * bx_
+                nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+                # which side: the outward normals of both facets at the edge (their sum points out of the
+                # body at a ridge of any angle and into it at a valley), the neighbour's at its centre, the
+                # mirror image's (this normal reflected) on a symmetry plane
+                g = f_nbr[best, be]
+                if g >= 0:
+                    mnx, mny, mnz = _centre_normal(mx, quads, g)
+                    mn = np.sqrt(mnx * mnx + mny * mny + mnz * mnz)
+                else:
+                    mnx = -nx if g == -2 else nx
+                    mny = -ny if g == -3 else ny
+                    mnz = -nz if g == -4 else nz
+                    mn = nn
+                if nn > 0.0 and mn > 0.0:
+                    side = ((px - cx) * (nx / nn + mnx / mn) + (py - cy) * (ny / nn + mny / mn)
+                            + (pz - cz) * (nz / nn + mnz / mn))
+                    r = np.sqrt(best_r2)
+                    sg = 1.0 if side >= 0.0 else -1.0
+                    if r > 1e-12 * f_size[best]:
+                        # the normal along slave - point (outward): the force passes through both points
+                        bnx = sg * (px - cx) / r
+                        bny = sg * (py - cy) / r
+                        bnz = sg * (pz - cz) / r
+                    else:
+                        bnx = nx / nn
+                        bny = ny / nn
+                        bnz = nz / nn
+                    best_d = sg * r
+                    on_edge = np.isfinite(best_d)
+                if not on_edge:
+                    best = -1
         prev_facet = s_facet[i]
         prev_state = s_state[i]
         prev_gap = s_gap[i]
@@ -462,6 +643,8 @@ def pair_forces(x, v, f_int, slaves, thick, m_slave, mx, mv, m_master, quads, f_
             s_track[i, 0] = bxi
             s_track[i, 1] = beta
             active += 1
+            if on_edge:
+                res[R_N_EDGE] += 1.0
             force_sum += fn
             if pen > pen_max:
                 pen_max = pen
@@ -752,6 +935,18 @@ def oriented_facets(quads, cells, X, owner=None):
     return quads, cell
 
 
+def symmetry_mask(model) -> np.ndarray:
+    """Per local node, bit k set when a one-component zero-velocity condition along axis k holds it (a symmetry
+    plane, :func:`fecrk.loads.symmetry`): the master edges on such a plane are shared with their mirror image."""
+    mask = np.zeros(model.mesh.num_nodes, dtype=np.int64)
+    for bc in getattr(model, "bcs", []):
+        comps = tuple(getattr(bc, "components", ()))
+        value = getattr(bc, "value", None)
+        if len(comps) == 1 and not callable(value) and value == 0.0:
+            mask[np.asarray(bc.nodes, dtype=np.int64)] |= 1 << int(comps[0])
+    return mask
+
+
 def bulk_modulus_of(material) -> float:
     """Bulk modulus K (Pa) of a material, for soft = 0: ``bulk_modulus``, else from E and nu, else the
     constrained modulus ``wave_modulus()`` (an upper bound of K)."""
@@ -877,6 +1072,47 @@ def contact_spec(slave_nodes, master_quads, slave_thickness=0.0, friction=0.0, s
                        int(ignore), float(particle_thickness))
 
 
+def facet_neighbours(quads, X=None, mirror=None) -> np.ndarray:
+    """(nf, 4) int64: per facet and edge e (corners e, e + 1 mod 4), the other facet of ``quads`` (nf, 4) with that
+    edge (the lowest index if several), -1 where no other facet has it (an open edge: the surface ends there).
+
+    ``mirror`` (per node of ``X``, bit k: the node is on a symmetry plane normal to axis k, zero velocity along
+    it): an edge no other facet has whose two nodes share bit k and coordinate k is on that plane, shared with
+    the facet's mirror image: -2 - k."""
+    quads = np.asarray(quads, dtype=np.int64).reshape(-1, 4)
+    nf = quads.shape[0]
+    out = np.full((nf, 4), -1, dtype=np.int64)
+    if nf == 0:
+        return out
+    a = quads.ravel()
+    b = quads[:, [1, 2, 3, 0]].ravel()
+    key = np.minimum(a, b) * (int(quads.max()) + 1) + np.maximum(a, b)
+    owner = np.repeat(np.arange(nf), 4)
+    order = np.lexsort((owner, key))
+    ks, fs = key[order], owner[order]
+    first = np.concatenate([[True], ks[1:] != ks[:-1]])
+    start = np.flatnonzero(first)
+    group = np.cumsum(first) - 1
+    count = np.diff(np.concatenate([start, [ks.size]]))[group]
+    lead = fs[start[group]]                       # the lowest facet of each edge's group
+    second = np.where(count > 1, fs[np.minimum(start[group] + 1, ks.size - 1)], -1)
+    other = np.where(fs == lead, second, lead)
+    other = np.where(count > 1, other, -1)
+    flat = np.empty(nf * 4, dtype=np.int64)
+    flat[order] = other
+    out = flat.reshape(nf, 4)
+    if mirror is not None and X is not None and len(X):
+        X = np.asarray(X, dtype=float)
+        mirror = np.asarray(mirror, dtype=np.int64)
+        tol = 1e-9 * float(np.ptp(X, axis=0).max() or 1.0)
+        a, b = quads, quads[:, [1, 2, 3, 0]]
+        common = mirror[a] & mirror[b]
+        for k in range(3):
+            on = (out == -1) & ((common >> k) & 1 == 1) & (np.abs(X[a, k] - X[b, k]) <= tol)
+            out[on] = -2 - k
+    return out
+
+
 # ------------------------------------------------------------------------------- the replicated surface
 class MasterSurface:
     """Master facets replicated on every rank (collective construction).
@@ -888,7 +1124,7 @@ class MasterSurface:
         mass: (nm,) nodal masses (kg, after :meth:`gather_mass`); facet_mass: (nf,) (kg).
     """
 
-    def __init__(self, mesh, quads_local, k0_local):
+    def __init__(self, mesh, quads_local, k0_local, mirror_local=None):
         comm = self.comm = mesh.comm
         gn = np.asarray(mesh.global_nodes, dtype=np.int64)
         owned = mesh.num_nodes_owned
@@ -902,6 +1138,9 @@ class MasterSurface:
         counts = np.array(comm.allgather(mine.size), dtype=np.int64)
         recv_g = np.concatenate(comm.allgather(send_g)).astype(np.int64)
         recv_X = np.concatenate(comm.allgather(mesh.X[mine])).reshape(-1, 3)
+        mirror_mine = (np.asarray(mirror_local, dtype=np.int64)[mine] if mirror_local is not None
+                       else np.zeros(mine.size, dtype=np.int64))
+        recv_mirror = np.concatenate(comm.allgather(mirror_mine)).astype(np.int64)
         # canonical node order: by reference coordinates (partition-independent), ties by global index
         order = np.lexsort((recv_g, recv_X[:, 2], recv_X[:, 1], recv_X[:, 0]))
         nm = recv_g.size
@@ -929,6 +1168,9 @@ class MasterSurface:
         c = self.X[self.quads]
         area = 0.5 * np.linalg.norm(np.cross(c[:, 2] - c[:, 0], c[:, 3] - c[:, 1]), axis=1) if nm else np.zeros(0)
         self.size = np.sqrt(area)
+        #: per canonical node, bit k: on a symmetry plane normal to axis k (the model's one-component zero BCs)
+        self.mirror = recv_mirror[order]
+        self.nbr = facet_neighbours(self.quads, self.X, self.mirror)
         self.facet_mass = np.zeros(self.quads.shape[0])
         self.forces = np.zeros((nm, 3))
         self.forces_old = np.zeros((nm, 3))
@@ -1076,6 +1318,7 @@ class PenaltyContact(ForceContributor):
         self._ctl[C_IGNORE] = spec.ignore
         self.dt_ref = spec.dt_ref
         material_of = self._cell_materials(model) if spec.soft == 0 and spec.bulk_modulus is None else None
+        self._mirror = symmetry_mask(model)
         self._material_of = material_of
         surfaces = [self._surface(spec.master_quads, material_of)]
         slaves = [(spec.slave_nodes, spec.slave_thickness)]
@@ -1132,7 +1375,7 @@ class PenaltyContact(ForceContributor):
         if total == 0 and not allow_empty:
             raise ValueError(f"contact {spec.name!r}: no master facet bounds a cell of the mesh (give (n, 4) node "
                              "quads of boundary facets, e.g. mesh.boundary_facet_quads())")
-        return MasterSurface(mesh, quads, k0)
+        return MasterSurface(mesh, quads, k0, self._mirror)
 
     def set_slaves(self, node_ids, thickness=0.0, pair: int = 0) -> None:
         """Replace the slaves of a pair (0: the declared one, 1: the reversed): local node indices and their
@@ -1339,7 +1582,7 @@ class PenaltyContact(ForceContributor):
             res = self._res
             self._ctl[C_REACH] = pair.reach
             self._kernel(n.x, n.v, n.f_int, pair.slaves, pair.thick, pair.m_slave, sf.x, sf.v, sf.mass, sf.quads,
-                         sf.size, sf.facet_mass, sf.k0, pair.off, pair.cand, self._ctl, float(dt), pair.ft,
+                         sf.size, sf.facet_mass, sf.k0, sf.nbr, pair.off, pair.cand, self._ctl, float(dt), pair.ft,
                          pair.fs_old, sf.forces, sf.forces_old, pair.gap, pair.fn, pair.facet, pair.offset,
                          pair.track, pair.state, self._corners, res)
             sf.add_forces(n.f_int)               # collective
@@ -1350,7 +1593,7 @@ class PenaltyContact(ForceContributor):
             t["elastic_J"] += res[R_ELASTIC]
             t["step_penetration_m"] = max(t["step_penetration_m"], res[R_PEN])
             pair.split += res[R_S_DEEP_NEW:R_S_REST + 1]
-            pair.events += res[R_N_DEEP:R_N_RELEASE_DEEP + 1]
+            pair.events += res[R_N_DEEP:R_N_EDGE + 1]
             t["max_penetration_m"] = max(t["max_penetration_m"], res[R_PEN])
             t["max_penetration_ratio"] = max(t["max_penetration_ratio"], res[R_PEN_RATIO])
             t["max_omega_dt"] = max(t["max_omega_dt"], res[R_OMEGA_DT])
@@ -1460,7 +1703,8 @@ class PenaltyContact(ForceContributor):
                         getattr(p, key)[...] = arrays[f"p{k}.{key}"]
                 for key in ("split", "events"):
                     if f"p{k}.{key}" in arrays:
-                        getattr(p, key)[...] = arrays[f"p{k}.{key}"]
+                        saved = np.asarray(arrays[f"p{k}.{key}"]).ravel()
+                        getattr(p, key)[:saved.size] = saved     # older checkpoints count fewer events
                 fm_old = arrays[f"p{k}.fm_old"]
                 ids = arrays.get(f"p{k}.fm_nodes")
                 if ids is not None and not np.array_equal(ids, p.surface.global_ids):

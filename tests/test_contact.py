@@ -172,7 +172,7 @@ class OneFacet:
         ft, fs_old, fm, fm_old, gap, fn, facet, offset, track, state = self.state
         C.pair_forces(self.x, v, f_int, np.zeros(1, dtype=np.int64), np.zeros(1), np.ones(1), self.mx,
                       np.zeros((4, 3)), np.ones(4), self.quads, np.ones(1), np.full(1, 4.0), np.zeros(1),
-                      np.array([0, 1], dtype=np.int64), np.zeros(1, dtype=np.int64), self.ctl, self.dt, ft, fs_old,
+                      np.full((1, 4), -1, dtype=np.int64), np.array([0, 1], dtype=np.int64), np.zeros(1, dtype=np.int64), self.ctl, self.dt, ft, fs_old,
                       fm, fm_old, gap, fn, facet, offset, track, state, np.zeros((4, 3)), res)
         self.absorbed += res[C.R_WORK] - res[C.R_FRICTION]
         self.split += res[C.R_S_DEEP_NEW:C.R_S_REST + 1]
