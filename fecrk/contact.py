@@ -11,7 +11,15 @@ so that edges of either body cannot cut through the faces of the other. Per slav
   warped facet). Bilinear, not two triangles: the facet's normal and its force distribution then do
   not depend on an arbitrary choice of diagonal, and a slave sliding over a warped face sees a normal
   that turns smoothly inside the facet. A projection outside the facet (|xi| or |eta| > 1 + 0.02) is
-  not a contact with it (a neighbouring facet takes the node);
+  not a contact with it (a neighbouring facet takes the node); in the band beyond an edge the distance is
+  measured to the facet's nearest edge point;
+* **edge contact**: a node that projects inside no facet (outside a convex ridge, behind a concave valley)
+  contacts the closest point on an edge of its nearest candidate facet, an edge shared with another facet
+  or lying on a symmetry plane (shared with the facet's mirror image; :func:`facet_neighbours`,
+  :func:`symmetry_mask`); open edges take none. The normal runs from that point to the slave, the side
+  (in front or behind) from the sum of the two facets' normals, the force goes to the edge's two nodes.
+  Ties (within 1e-9 facet sizes) go to the lower canonical facet index and, within a facet, to the edge with
+  the lowest canonical node pair, so that round-off (the partition) cannot flip them (docs/contact.md);
 * **gap** ``g = (x_s - x(xi, eta)) . n - t_s``, with ``n`` the facet's outward unit normal at the
   point and ``t_s`` the slave's contact thickness (m: about half the spacing for a free particle, so
   that facets cannot slip between particles; 0 for the surface nodes of an intact body). Contact when
@@ -58,11 +66,13 @@ so that edges of either body cannot cut through the faces of the other. Per slav
 
 **Time step.** A penalty spring between the slave mass and the facet's effective mass at the point,
 ``1 / m_e = sum N_a^2 / m_a``, has ``omega^2 = k (1 / m_s + 1 / m_e)``. With soft = 1,
-``(omega dt_ref)^2 = 0.5 sofscl (1/m_s + 1/m_e) / (1/m_s + 1/m_m) <= 2 sofscl`` (m_e >= m_m / 4), so
-``omega dt <= 0.45`` at sofscl = 0.1: beside the elements' ``omega_e dt <= 2 dt_safety = 1.8`` the pair
-stays below 2 (Gershgorin: ``sqrt(1.8^2 + 0.45^2) = 1.86``); the default therefore never shortens the
-step. The contributor returns ``dt = OMEGA_DT_LIMIT / omega`` (0.8 / omega) over the active contacts,
-which limits the step only for stiff rules (soft = 0 with a stiff master, or sofscl >~ 0.3).
+``(omega dt_ref)^2 = 0.5 sofscl (1/m_s + 1/m_e) / (1/m_s + 1/m_m) <= 2 sofscl`` if m_e >= m_m / 4 (true
+on facets of equal nodal masses), so ``omega dt <= 0.45`` at sofscl = 0.1: beside the elements'
+``omega_e dt <= 2 dt_safety = 1.8`` the pair stays below 2 (Gershgorin: ``sqrt(1.8^2 + 0.45^2) = 1.86``);
+the default then never shortens the step. The contributor returns ``dt = OMEGA_DT_LIMIT / omega``
+(0.8 / omega) over the active contacts, which limits the step for stiff rules (soft = 0 with a stiff
+master, or sofscl >~ 0.3) and at light corners (m_e = m_a < m_m / 4: a quarter model's axis node, m_m / 9
+at the projectile's tip).
 
 **Search** (:func:`search_candidates`, a bucket grid, numba). A contact needs the slave within
 ``reach = (depth_ratio + REACH_SLACK) * largest facet size + t_s`` of the facet's current bounding box
