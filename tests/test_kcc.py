@@ -357,6 +357,49 @@ def test_plastic_states_lie_on_the_failure_surface(mat, size):
     assert plastic > 150
 
 
+@pytest.mark.parametrize("size", [3e-6, 3e-5])
+def test_returns_meet_the_return_maps_tolerance(mat, size):
+    """At the strain increments of explicit steps (3e-6: the uuc scene's) every plastic update ends on the
+    failure surface to the return map's tolerance, |sqrt(3 J2) - y| <= 1e-9 (q + ft) (slack 1.2 for q_tr vs
+    q), also where the return takes its last secant point without evaluating it. A return that accepted the
+    point across the kink at p = f'c/3, where the uuc states sit, missed by 2e-8."""
+    from fecrk.materials import kcc
+    P = mat.params
+    rng = np.random.default_rng(5)
+    r = run_path(mat, "uuc", steps=600, return_states=True)
+    lam = r["lambda"]
+    picks = np.concatenate([rng.choice(np.flatnonzero((lam > 0) & (lam < mat.lambda_m)), 4000),
+                            rng.choice(np.flatnonzero(lam >= mat.lambda_m), 4000)])
+    worst, plastic = 0.0, 0
+    for i in picks:
+        s, h = r["_stress"][i].copy(), r["_history"][i].copy()
+        d = size * np.array([0.2, 0.2, -1.0, 0.0, 0.0, 0.0]) + 0.1 * size * rng.standard_normal(6)
+        kcc_update(P, s, h, d, 1e-6, 0.005)
+        if h[3] == r["_history"][i][3]:
+            continue
+        plastic += 1
+        pressure = -(s[0] + s[1] + s[2]) / 3.0
+        dev = s.copy()
+        dev[:3] += pressure
+        j2 = 0.5 * (dev[0] ** 2 + dev[1] ** 2 + dev[2] ** 2) + dev[3] ** 2 + dev[4] ** 2 + dev[5] ** 2
+        q = math.sqrt(3.0 * j2)
+        j3 = np.linalg.det(_to_tensor(dev))
+        cos_t = math.cos(math.acos(min(1.0, max(-1.0, 1.5 * math.sqrt(3.0) * j3 / j2 ** 1.5))) / 3.0)
+        worst = max(worst, abs(q - kcc._failure(P, pressure, h[0], cos_t, 1.0)) / (q + mat.ft))
+    assert plastic > 7000
+    assert worst <= 1.2e-9
+
+
+def test_cos_third_angle_is_within_two_ulp_of_acos_and_cos():
+    from fecrk.materials.kcc import cos_third_angle
+    x = np.concatenate([np.linspace(-1.0, 1.0, 200001), -1.0 + np.logspace(-16, -1, 2000),
+                        1.0 - np.logspace(-16, -1, 2000), [-1.0, 0.0, 1.0]])
+    exact = np.cos(np.arccos(x) / 3.0)
+    got = np.array([cos_third_angle(v) for v in x])
+    assert np.max(np.abs(got - exact) / np.spacing(exact)) <= 2.0
+    assert cos_third_angle(-1.0) == 0.5 and cos_third_angle(1.0) == 1.0
+
+
 # --- crack-band regularisation (default) ----------------------------------------------------------------
 @pytest.mark.parametrize("h", [0.005, 0.01, 0.025])
 def test_fracture_energy_regularisation(mat, h):

@@ -1,7 +1,7 @@
 """Results stored before the element-family refactor (data/reference_rows.json) must not move.
 
 Elastic scenes agree to 1e-12 relative in every column of the final history row; K&C and coupled
-scenes have the same step and conversion counts and the same peaks to 1e-9. The reference was
+scenes have the same step and conversion counts, the same peaks to 1e-9 and the final row to 1e-5. The reference was
 written by scripts/reference_rows.py on the tree before the refactor (commit 0829a03), on Debian's
 DOLFINx 0.5.2 / numba 0.56. On the current stack (DOLFINx 0.11, numba 0.68, issue #15) the contract
 between stacks applies instead: elastic rows to 1e-10, K&C peaks to 1e-6, counts equal (node numbering
@@ -23,6 +23,14 @@ PEAKS = ("peak_ratio", "peak_load", "deflection_at_peak", "peak_stress_differenc
 #: (elastic row, K&C peaks and rows): the reference's own stack, or the cross-stack contract of issue #15
 SAME_STACK = compat.DOLFINX_SERIES == (0, 5)
 ELASTIC_REL, KCC_REL = (1e-12, 1e-9) if SAME_STACK else (1e-10, 1e-6)
+#: K&C and coupled final rows: 1e-5 on both stacks (the peaks and counts keep KCC_REL). Why not 1e-9 on the
+#: reference's own stack: since session 16 the K&C return takes its last secant point unevaluated where its
+#: error estimate is below a tenth of the return's tolerance (1e-9 of q) and no kink lies on the way, and the
+#: Lode angle comes from a cubic within 2 ulp of acos / cos. On 1.4 million sampled updates the stresses are
+#: those of the evaluated return bit for bit, but the coupled cube's softening carries what differs in its
+#: run to the final row: uuc-coupled moves by 2.7e-7 in time and 1.2e-6 in internal energy and external work
+#: (its peaks by 0, its counts not at all); uuc-coupled-frictionless (FE only) by 2e-13
+KCC_ROW_REL = 1e-5
 #: Cross-stack exceptions. wave-bar-rk-s1.6 ends 1.7e-10 apart in time (its stable time step differs in
 #: round-off every step). Likely cause, not yet isolated: rows of more than 8 RK entries are summed with
 #: reassociation allowed (fecrk.elements.hex_rk LONG_ROW, fastmath reassoc), which numba 0.56's and
@@ -75,4 +83,4 @@ def test_reference_row(name, tmp_path):
             if key in ref["summary"]:
                 assert close(new["summary"][key], ref["summary"][key], KCC_REL), key
         for column in ("time", "kinetic", "internal", "external_work"):
-            assert close(new["row"][column], ref["row"][column], KCC_REL), column
+            assert close(new["row"][column], ref["row"][column], KCC_ROW_REL), column

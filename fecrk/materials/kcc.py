@@ -61,9 +61,12 @@ makes the lateral stress of a uniaxial test non-monotone in the lateral strain a
 and a stress-controlled driver (or a free surface) then has no solution. The scalar equation
 ``q_trial - 3 G dmu = y(p(dmu), lambda(dmu))`` is piecewise smooth and nearly linear between the
 nodes of the eta table. A Newton step from the trial state (slope: 3G, the dilatant pressure rise
-times the analytic dy/dp, the damage growth times dy/deta) and secant steps find the root in two
-evaluations of y when they stay in the first segment of the table, as the small increments of an
-explicit step nearly always do; otherwise the first root is bracketed by walking the table's nodes
+times the analytic dy/dp, the damage growth times dy/deta) and secant steps find the root in one or
+two evaluations of y when they stay in the first segment of the table, as the small increments of an
+explicit step nearly always do (the last secant point is taken unevaluated when its superlinear error
+estimate is below a tenth of the tolerance and no kink of the surfaces, psi or the EOS lies on the way:
+the point a confirming evaluation would have accepted; 1.1 evaluations per return on the bench's
+plastic population instead of 2.0); otherwise the first root is bracketed by walking the table's nodes
 and refined by Illinois regula falsi (no failure mode: f(0) > 0 and f(q_trial/3G) <= 0 always).
 Beyond the tensile pressure cut-off (p below -r_f ft, or -r_f eta ft when softening) the pressure is
 set to the cut-off by a plastic volume opening and the deviator is removed. That opening is an open
@@ -336,7 +339,7 @@ def _max_abs_principal_unscaled(d0, d1, d2, d3, d4, d5):
     det = (a0 * (a1 * a2 - d4 * d4) - d3 * (d3 * a2 - d4 * d5) + d5 * (d3 * d4 - a1 * d5))
     r = det / (2.0 * pp * pp * pp)
     r = min(1.0, max(-1.0, r))
-    c = math.cos(math.acos(r) / 3.0)       # cos(phi), phi in [0, pi/3]
+    c = cos_third_angle(r)                 # cos(phi), phi = acos(r) / 3 in [0, pi/3]
     # cos(phi + 2 pi/3) = -c/2 - (sqrt3/2) sin(phi): one sqrt instead of a second cos
     c3 = -0.5 * c - _SQRT3_2 * math.sqrt(max(0.0, 1.0 - c * c))
     e1 = m + 2.0 * pp * c
@@ -354,7 +357,27 @@ def _lode_angle_cos(s0, s1, s2, s3, s4, s5, j2, p, ft):
     j3 = (s0 * (s1 * s2 - s4 * s4) - s3 * (s3 * s2 - s4 * s5) + s5 * (s3 * s4 - s1 * s5))
     c3 = _SQRT27_2 * j3 / (j2 * math.sqrt(j2))
     c3 = min(1.0, max(-1.0, c3))
-    return math.cos(math.acos(c3) / 3.0)
+    return cos_third_angle(c3)
+
+
+#: phi(s) = w / s of :func:`cos_third_angle` to 2.3e-5 relative on s in [0, 1] (least squares, degree 4)
+_W_FIT = (1.1546741, -0.22137193, 0.10028311, -0.04451623, 0.01095057)
+
+
+@numba.njit(cache=True)
+def cos_third_angle(x):
+    """cos(acos(x) / 3) for x in [-1, 1] without acos or cos (so that it vectorises; within 2 ulp of them).
+
+    c = cos(theta) solves 4 c^3 - 3 c = x; with w = 2 c - 1 >= 0 that is w^2 (3 + w) = 2 (1 + x), whose root
+    is w = s phi(s), s = sqrt((1 + x) / 2), phi smooth on [0, 1]. A polynomial for phi and two Newton steps
+    (quadratic in the relative error even at the double root x = -1, c = 1/2, the compressive meridian)."""
+    y = 0.5 * (1.0 + x)
+    s = math.sqrt(y)
+    w = s * (_W_FIT[0] + s * (_W_FIT[1] + s * (_W_FIT[2] + s * (_W_FIT[3] + s * _W_FIT[4]))))
+    four_y = 4.0 * y
+    for _ in range(2):
+        w = w - (w * w * (3.0 + w) - four_y) / (3.0 * w * (w + 2.0) + 1e-300)
+    return 0.5 * (1.0 + w)
 
 
 @numba.njit(cache=True)
@@ -572,18 +595,20 @@ def _damage_rate(params, ps, rf, soft_t, soft_c, softening):
     soft_t (tension, p < 0) and soft_c (compression, p >= 0) multiply the rate on the softening
     branch only (lambda >= lambda_m); both are 1 when the regularisation is off.
     """
+    c = 1.0 / (rf * _damage_base_pow(params, ps))
+    if softening:
+        c *= soft_c if ps >= 0.0 else soft_t
+    return c
+
+
+@numba.njit(cache=True)
+def _damage_base_pow(params, ps):
+    """(1 + p/(rf ft))^b of Eq. 28 (b1 for ps >= 0, b2 below; the base floored at _BASE_FLOOR): the pow of
+    :func:`_damage_rate`, apart so that a batch computes it for all its returning lanes at once."""
     base = 1.0 + ps / params[P_FT]
     if base < _BASE_FLOOR:
         base = _BASE_FLOOR
-    if ps >= 0.0:
-        c = 1.0 / (rf * base ** params[P_B1])
-        if softening:
-            c *= soft_c
-        return c
-    c = 1.0 / (rf * base ** params[P_B2])
-    if softening:
-        c *= soft_t
-    return c
+    return base ** (params[P_B1] if ps >= 0.0 else params[P_B2])
 
 
 @numba.njit(cache=True)
@@ -644,7 +669,32 @@ def _dmu_to_lambda(lam0, lam_k, lam_m, lam_z, c_h, c_s, c_r):
 
 
 @numba.njit(cache=True)
-def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rates, f0, slope0, crack, eps_zero):
+def _smooth_return(params, ps, dps, eps_hi, eps_lo, eps_min, crack):
+    """True when the residual of :func:`_return_map` has no kink between dmu = 0 and a trial root: the scaled
+    pressure stays positive and crosses no kink of the surfaces or of psi in [ps, ps + dps] (dps >= 0), the
+    EOS strain eps_hi -> eps_lo (<= eps_hi) neither reaches the loading curve from the unloading line nor
+    passes a node of the loading curve, and no crack is open (its filling is a kink too). The damage table's
+    kinks are the caller's (``segment_end``). And the pressure rises by at most 1e-3 of ps + ft: a larger rise
+    curves the residual enough that the secant's error estimate fails (measured: a rise of 0.32 left 5x the
+    tolerance)."""
+    if crack > 0.0 or ps <= 0.0 or dps > 1e-3 * (ps + params[P_FT]):
+        return False
+    half = 0.5 * dps
+    if _near_kink(params, ps + half, half + 1e-12 * (ps + params[P_FT]), 1.0):
+        return False
+    if eps_lo < eps_min < eps_hi:
+        return False
+    top = min(eps_hi, eps_min)
+    for j in range(N_EOS):
+        e = params[P_EOS_EPS + j]
+        if eps_lo <= e <= top:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rates, f0, slope0, crack, eps_zero,
+                ps_tr, k_p):
     """First root dmu of q_tr - 3 G dmu = y(p(dmu), lambda(dmu)) (radial in the deviatoric plane).
 
     The pressure follows the EOS with the dilatant volume ``dil * dmu`` (dil = omega dy/dp at the trial
@@ -653,7 +703,11 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rat
     damage rate of the trial pressure (``rates``: hardening, softening, residual; see _lambda_of_dmu). f is piecewise smooth and
     nearly linear between the eta-table nodes. ``f0`` = f(0) > 0 and ``slope0`` ~ -f'(0) (<= 0: unknown) come from the caller's trial
     state: a Newton step from 0 and secant steps (at most four evaluations) land on the root when they
-    stay in the first segment of the table, as an explicit step's small increment nearly always does.
+    stay in the first segment of the table, as an explicit step's small increment nearly always does; the
+    last secant point is taken without evaluating it when its error estimate is below a tenth of the
+    tolerance and no kink of the residual lies between 0 and it (see the loop and :func:`_smooth_return`).
+    ``ps_tr`` is the trial's scaled pressure p/rf and ``k_p`` the EOS modulus of the dilatant pressure rise
+    dp/ddmu = k_p dil (both only for that check).
     Otherwise we bracket the first sign change by walking the table's nodes; then Illinois regula falsi.
 
     Returns:
@@ -698,6 +752,18 @@ def _return_map(params, q_tr, three_g, lam0, eps_e, eps_min, dil, cos_t, rf, rat
             if fx == f_prev:
                 break
             x_next = x - fx * (x - x_prev) / (fx - f_prev)
+            # accept the secant point unevaluated when its a-posteriori error is far below tol: where the
+            # residual is smooth the error after a Newton or secant step from (x_prev, x) is about
+            # dx^2 / |x - x_prev| (superlinear; dx the step just taken), so 3G times it bounds |f(x_next)|.
+            # Not across a kink (there convergence is linear: the uuc path sits on the kink at p = f'c/3),
+            # which _smooth_return excludes. Saves the confirming evaluation (2.0 -> 1.1 residuals per return
+            # on the bench's plastic population) and gives the point the confirming evaluation would accept
+            dx = x_next - x
+            if (abs(dx) <= 1e-3 * abs(x) and three_g * dx * dx <= 0.1 * tol * abs(x - x_prev)
+                    and a < x_next < segment_end and not (have_fb and x_next >= b)
+                    and _smooth_return(params, ps_tr, k_p * dil * x_next / rf, eps_e, eps_e - dil * x_next,
+                                       eps_min, crack)):
+                return x_next, _lambda_of_dmu(lam0, x_next, lam_m, lam_z, c_h, c_s, c_r)
             x_prev = x
             f_prev = fx
             x = x_next
@@ -948,27 +1014,32 @@ def kcc_update(params, stress, history, deps, dt, elem_length):
     cos_t = 0.5
     wr1 = 1.0
     dy_dp = 0.0
+    damage_pow = 1.0
     if p_tr >= p_cut:
-        cos_t, wr1, dy_dp = _return_setup(params, s0, s1, s2, s3, s4, s5, j2, p_tr, rf, eta0, lam < lam_m, psi,
+        cos_t, wr1, dy_dp, damage_pow = _return_setup(params, s0, s1, s2, s3, s4, s5, j2, p_tr, rf, eta0, lam < lam_m, psi,
                                           ym1, yy1, yr1)
     return kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod, s0, s1, s2, s3, s4, s5,
-                      q_tr, rate, rf, eta0, psi, ym1, yy1, yr1, cos_t, wr1, dy_dp, eps_pl, crack, crack_max, eps_zero)
+                      q_tr, rate, rf, eta0, psi, ym1, yy1, yr1, cos_t, wr1, dy_dp, eps_pl, crack, crack_max, eps_zero,
+                      damage_pow)
 
 
 @numba.njit(cache=True)
 def _return_setup(params, s0, s1, s2, s3, s4, s5, j2, p_tr, rf, eta0, hardening, psi, ym1, yy1, yr1):
-    """(cos_t, wr1, dy_dp) for :func:`kcc_return` (inside the tensile pressure cut-off): cos(theta) of the
-    trial deviator, r'(theta, psi) and the analytic dy/dp of the failure surface at the trial state."""
+    """(cos_t, wr1, dy_dp, damage_pow) for :func:`kcc_return` (inside the tensile pressure cut-off): cos(theta)
+    of the trial deviator, r'(theta, psi), the analytic dy/dp of the failure surface at the trial state and
+    the damage rate's pow at the trial pressure (:func:`_damage_base_pow`)."""
     ps = p_tr / rf
     y1 = _y_of_eta(params, eta0, hardening, ym1, yy1, yr1, rf, ps)
     cos_t = _lode_angle_cos(s0, s1, s2, s3, s4, s5, j2, p_tr, params[P_FT])
     wr1 = _willam_warnke(cos_t, psi)
-    return cos_t, wr1, _failure_slope_at(params, ps, psi, eta0, hardening, cos_t, y1 / rf, wr1)
+    return (cos_t, wr1, _failure_slope_at(params, ps, psi, eta0, hardening, cos_t, y1 / rf, wr1),
+            _damage_base_pow(params, ps))
 
 
 @numba.njit(cache=True)
 def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod, s0, s1, s2, s3, s4, s5, q_tr,
-               rate, rf, eta0, psi, ym1, yy1, yr1, cos_t, wr1, dy_dp_smooth, eps_pl, crack, crack_max, eps_zero):
+               rate, rf, eta0, psi, ym1, yy1, yr1, cos_t, wr1, dy_dp_smooth, eps_pl, crack, crack_max, eps_zero,
+               damage_pow):
     """The part of :func:`kcc_update` after its elastic screen, for a point that did not pass it.
 
     Takes what the screen computed (so that a caller that screens a batch of points at once, e.g.
@@ -988,9 +1059,9 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
         eta0: eta(lambda) of the history's lambda (-).
         psi, ym1, yy1, yr1: psi(p_tr / rf) and rf dsigma_i(p_tr / rf) of the maximum, yield and residual
             surfaces (Pa), the screen's values;
-        cos_t, wr1, dy_dp_smooth: cos(theta) of the trial deviator, r'(theta, psi) and the analytic dy/dp
-            at the trial state (:func:`_return_setup`); psi ... dy_dp_smooth are ignored (any value) beyond
-            the tensile pressure cut-off.
+        cos_t, wr1, dy_dp_smooth, damage_pow: cos(theta) of the trial deviator, r'(theta, psi), the analytic
+            dy/dp at the trial state and the damage rate's pow there (:func:`_return_setup`); psi ...
+            damage_pow are ignored (any value) beyond the tensile pressure cut-off.
         eps_pl, crack, crack_max, eps_zero: the plastic volume strain, open crack and widest crack (-) after
             :func:`kcc_update`'s crack closure / re-opening of the trial state (the history's values when
             crack_max = 0), and the elastic volume strain of zero pressure (0 when crack_max = 0).
@@ -1040,6 +1111,7 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
         if f0 > 0.0:
             dil = 0.0
             slope0 = 3.0 * g       # -df/ddmu at the trial state, for the return map's first step
+            k_p = 0.0
             if params[P_OMEGA] > 0.0:
                 # dilatancy from g = sqrt(3 J2) - omega y: d eps_v^p = omega dmu dy/dp (trial state)
                 # analytic, but the central difference over +-hp within hp of a kink: it averages the
@@ -1063,7 +1135,7 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
             # volume dil dmu adds (2/9) (dil dmu)^2 under the root.
             norm = math.sqrt(1.0 + (2.0 / 9.0) * dil * dil)
             # damage rates of the trial pressure: hardening, softening (crack-band factor), residual
-            c_h = norm * _damage_rate(params, ps, rf, 1.0, 1.0, False)
+            c_h = norm * (1.0 / (rf * damage_pow))        # _damage_rate(params, ps, rf, 1, 1, False)
             if ps >= 0.0:
                 c_s = c_h * _confined_fade(params, ps, _soft_scale_c(params, elem_length))
             elif params[P_GF] > 0.0 and elem_length > 0.0:
@@ -1094,7 +1166,7 @@ def kcc_return(params, stress, history, elem_length, eps_v, eps_min, p_tr, kmod,
                        * (c_h if hardening or not softening else c_s))
             eps_e = eps_v - eps_pl
             dmu, lam = _return_map(params, q_tr, 3.0 * g, lam, eps_e, eps_min, dil, cos_t, rf, rates,
-                                   f0, slope0, crack, eps_zero)
+                                   f0, slope0, crack, eps_zero, ps, k_p)
             eff_dmu = norm * dmu
             q_new = max(0.0, q_tr - 3.0 * g * dmu)
             scale = q_new / q_tr

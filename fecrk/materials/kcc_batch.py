@@ -8,7 +8,7 @@ lookup and each branch of the surfaces is a chain of selects, so all lanes do th
 lanes that pass it get the elastic result there, and only the others call
 :func:`fecrk.materials.kcc.kcc_return` (kcc_update after its screen) with what the screen computed; when
 two or more lanes return, their r'(theta, psi) and analytic dy/dp come from vector lanes too
-(:func:`_setup_lanes`; the Lode angles before it, lane after lane: acos and cos do not vectorise). The
+(:func:`_setup_lanes`; the Lode angles and the damage rate's pow before it, lane after lane). The
 arithmetic of a lane is that of :func:`kcc_update`, operation for operation, and a lane passes the screen
 exactly when :func:`kcc_update`'s screen passes it, so results are the same bit for bit. A lane whose point
 has an open or opened crack (history ``crack_opening`` or ``crack_opening_max`` > 0) is not screened: it
@@ -38,7 +38,8 @@ from fecrk.materials.kcc import (H_CRACK, H_CRACK_MAX, H_DELTA, H_DIF, H_EPS_P, 
                                  N_DAMAGE, N_EOS, N_PARAMS, P_A0, P_A0Y, P_A1, P_A1F, P_A1Y, P_A2, P_A2F,
                                  P_A2Y, P_ALPHA, P_EOS_EPS, P_EOS_K, P_EOS_P, P_ETA, P_FC, P_FT, P_FYC, P_LAM,
                                  P_FC_3, P_FYC_3, P_LAMBDA_M, P_NU, P_PSI_1, P_PSI_B, P_PSI_P3, P_PSI_P4, P_PSI_PB, P_PSI_S1,
-                                 P_PSI_S2, P_PSI_S3, P_PSI_S4, P_RATE_ON, P_YIELD_LIN, _lode_angle_cos, _return_setup,
+                                 P_PSI_S2, P_PSI_S3, P_PSI_S4, P_RATE_ON, P_YIELD_LIN, _damage_base_pow, _lode_angle_cos,
+                                 _return_setup,
                                  kcc_return, kcc_update)
 
 # _eos_lanes and _eta_lanes unroll the tables by hand, _param_tuple the parameter array
@@ -73,8 +74,9 @@ KB_YR = KB_YY + 1
 KB_COS = KB_YR + 1           # cos(theta) of the trial deviator (-), in of _setup_lanes
 KB_WR = KB_COS + 1           # r'(theta, psi) (-), out of _setup_lanes
 KB_DYDP = KB_WR + 1          # analytic dy/dp at the trial state (-), out of _setup_lanes
+KB_POW = KB_DYDP + 1         # the damage rate's pow at the trial pressure (-), with the Lode angles
 #: rows of the batch's scratch region
-KCC_ROWS = KB_DYDP + 1
+KCC_ROWS = KB_POW + 1
 
 
 @numba.njit(cache=True, inline="always")
@@ -659,14 +661,16 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
             returns += 1
     if returns > 1:
         # half of a return's set-up for all lanes at once (one return alone does it itself): the Lode angles
-        # (acos and cos: scalar, but the lanes' chains overlap), then r' and dy/dp in vector lanes
+        # and the damage rate's pow (scalar, but the lanes' chains overlap), then r' and dy/dp in vector lanes
         for c in range(nb):
             if _get(kw, KB_ELASTIC, c) != 0.0 or _get(kw, KB_KFAIL, c) != 0.0 or _get(kw, KB_CRACKED, c) != 0.0:
                 _set(kw, KB_COS, c, 0.5)          # unused
+                _set(kw, KB_POW, c, 1.0)
                 continue
             _set(kw, KB_COS, c, _lode_angle_cos(_get(kw, KB_E, c), _get(kw, KB_E + 1, c), _get(kw, KB_E + 2, c),
                                                 _get(kw, KB_E + 3, c), _get(kw, KB_E + 4, c), _get(kw, KB_E + 5, c),
                                                 _get(kw, KB_J2, c), _get(kw, KB_P_TR, c), params[P_FT]))
+            _set(kw, KB_POW, c, _damage_base_pow(params, _get(kw, KB_P_TR, c)))
         _setup_lanes(kw, nb, params)
     for c in range(nb):
         if _get(kw, KB_KFAIL, c) != 0.0:
@@ -698,8 +702,9 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
                 cos_t = _get(kw, KB_COS, c)
                 wr1 = _get(kw, KB_WR, c)
                 dy_dp = _get(kw, KB_DYDP, c)
+                damage_pow = _get(kw, KB_POW, c)
             else:
-                cos_t, wr1, dy_dp = _return_setup(params, _get(kw, KB_E, c), _get(kw, KB_E + 1, c),
+                cos_t, wr1, dy_dp, damage_pow = _return_setup(params, _get(kw, KB_E, c), _get(kw, KB_E + 1, c),
                                                   _get(kw, KB_E + 2, c), _get(kw, KB_E + 3, c),
                                                   _get(kw, KB_E + 4, c), _get(kw, KB_E + 5, c), _get(kw, KB_J2, c),
                                                   _get(kw, KB_P_TR, c), 1.0, _get(kw, KB_ETA, c),
@@ -712,7 +717,8 @@ def kcc_batch_update(kw, nb, params, history, points, k0, dt, sbuf, dbuf):
                                  _get(kw, KB_E + 3, c), _get(kw, KB_E + 4, c), _get(kw, KB_E + 5, c),
                                  _get(kw, KB_Q_TR, c), 0.0, 1.0, _get(kw, KB_ETA, c), _get(kw, KB_PSI, c),
                                  _get(kw, KB_YM, c), _get(kw, KB_YY, c), _get(kw, KB_YR, c), cos_t, wr1, dy_dp,
-                                 history[p, H_EPS_V_PL], history[p, H_CRACK], history[p, H_CRACK_MAX], 0.0)
+                                 history[p, H_EPS_V_PL], history[p, H_CRACK], history[p, H_CRACK_MAX], 0.0,
+                                 damage_pow)
             for i in range(6):
                 _set(kw, KB_S + i, c, sbuf[i])
             _set(kw, KB_MOD, c, modulus)
