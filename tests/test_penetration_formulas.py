@@ -175,7 +175,8 @@ GRADED_5MM = dict(cells_xy=80, cells_z=60, grading_ratio=1.15, fine_radius=0.045
 @pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 14): with selective FE and RK "
                    "points the 5 mm graded mesh gives 146.7 mm, 1.41 times the 104 mm of cavity-expansion theory "
                    "for this rod (one-point cells: 0.33, the rod thrown back), 3 mm 142.9 mm (1.37): converged in the "
-                   "mesh, off the theory; 10 mm: 1.45 but an energy error of 0.14 from the contact. Session 15: the cells "
+                   "mesh, off the theory; 10 mm: 1.45 but an energy error of 0.14 from the contact. Session 16, with the edge "
+                   "contact: 5 mm 144.6 mm (1.39, energy error 7.5e-5); 10 mm 174.7 mm (2.6e-4). Session 15: the cells "
                    "meet Hill's cavity curve to 1-3 % (scene cavity) and the middle of the ogive carries the theory's "
                    "stress; the tip carries 0.15-0.46 of it (the flight line's nodes ride ahead of it) and the rear "
                    "0.5-0.7 (crater, shoulder)")
@@ -256,8 +257,9 @@ def test_forrestal_case_coarse_conserves(tmp_path):
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="measured (docs/penetration.md, Session 14): on the 5 mm graded mesh, with "
                    "selective FE and RK points, 85.5 mm against Forrestal's 126.5 mm (0.68), energy error 6e-3 "
-                   "(one-point cells: 18 mm, thrown back); the uniform 10 mm mesh reaches 144 mm (1.14) only with "
-                   "an energy error of 2.8e-2 from its contact. Session 15: K&C of this f'c resists quasi-static cavity "
+                   "(one-point cells: 18 mm, thrown back); the uniform 10 mm mesh reached 144 mm (1.14) only with "
+                   "an energy error of 2.8e-2 from its contact, and 90.4 mm (0.715, 2.1e-4) with the edge contact "
+                   "of session 16. Session 15: K&C of this f'c resists quasi-static cavity "
                    "expansion about 1.35 times Forrestal's S f'c (scene cavity, rate effects off), the rate effects "
                    "add to that, and the flat tip's deficit works the other way")
 def test_forrestal_depth_within_20_percent(tmp_path):
