@@ -21,8 +21,9 @@ history values the screen needs, the elastic flag and the values the returns nee
 rows in and out
 (:mod:`fecrk.elements.hex_fe`, ``materials_batch``). The SIMD loop reads the parameters as a tuple built
 before the loop (values, not memory: loads from an array inside a loop that also stores to an array would be
-"unsafe dependent memory operations" to LLVM's vectoriser) and every table lookup unrolled by hand with constant indices (an inner loop, or a tuple
-index that is not a constant, keeps it scalar). Rate effects need the DIF at the trial pressure (a power
+"unsafe dependent memory operations" to LLVM's vectoriser), and every table lookup is a chain of selects with
+constant indices (an inner loop, or a tuple index that is not a constant, keeps it scalar); both are numba
+intrinsics (:mod:`fecrk.lanes`), which compile in milliseconds where numba-inlined helpers took minutes. Rate effects need the DIF at the trial pressure (a power
 law of the strain rate): such parameter sets take the point-by-point update (:func:`batch_ready`).
 """
 from __future__ import annotations
@@ -32,6 +33,7 @@ import math
 import numba
 
 from fecrk.jit import simd_batch
+from fecrk.lanes import segment_selector, tuple_loader
 from fecrk.materials import kcc_params as kp
 from fecrk.materials.kcc import (H_CRACK, H_CRACK_MAX, H_DELTA, H_DIF, H_EPS_P, H_EPS_V, H_EPS_V_MIN, H_EPS_V_PL,
                                  H_LAMBDA, H_RATE,
@@ -41,10 +43,6 @@ from fecrk.materials.kcc import (H_CRACK, H_CRACK_MAX, H_DELTA, H_DIF, H_EPS_P, 
                                  P_PSI_S2, P_PSI_S3, P_PSI_S4, P_RATE_ON, P_YIELD_LIN, _damage_base_pow, _lode_angle_cos,
                                  _return_setup,
                                  kcc_return, kcc_update)
-
-# _eos_lanes and _eta_lanes unroll the tables by hand, _param_tuple the parameter array
-assert N_EOS == 10 and N_DAMAGE == 13, "kcc_batch unrolls 10-point EOS and 13-point damage tables"
-assert N_PARAMS == 114, "kcc_batch._param_tuple lists the 114 parameters one by one"
 
 #: lanes of a batch (the FE batch size, checked by hex_fe)
 LANES = 8
@@ -79,27 +77,22 @@ KB_POW = KB_DYDP + 1         # the damage rate's pow at the trial pressure (-), 
 KCC_ROWS = KB_POW + 1
 
 
-@numba.njit(cache=True, inline="always")
-def _param_tuple(params):
-    """The N_PARAMS values of the parameter array as a tuple, element by element (the loads inline where it is
-    called, and LLVM drops those of unused values). Why not numba's to_fixed_tuple: it compiles to a function
-    call that fills and returns all N_PARAMS doubles through memory; in an elastic batch that call cost as much
-    as the SIMD screen itself (perf, the bench's elastic population)."""
-    return (params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7], params[8],
-            params[9], params[10], params[11], params[12], params[13], params[14], params[15], params[16],
-            params[17], params[18], params[19], params[20], params[21], params[22], params[23], params[24],
-            params[25], params[26], params[27], params[28], params[29], params[30], params[31], params[32],
-            params[33], params[34], params[35], params[36], params[37], params[38], params[39], params[40],
-            params[41], params[42], params[43], params[44], params[45], params[46], params[47], params[48],
-            params[49], params[50], params[51], params[52], params[53], params[54], params[55], params[56],
-            params[57], params[58], params[59], params[60], params[61], params[62], params[63], params[64],
-            params[65], params[66], params[67], params[68], params[69], params[70], params[71], params[72],
-            params[73], params[74], params[75], params[76], params[77], params[78], params[79], params[80],
-            params[81], params[82], params[83], params[84], params[85], params[86], params[87], params[88],
-            params[89], params[90], params[91], params[92], params[93], params[94], params[95], params[96],
-            params[97], params[98], params[99], params[100], params[101], params[102], params[103], params[104],
-            params[105], params[106], params[107], params[108], params[109], params[110], params[111], params[112],
-            params[113])
+#: ``_param_tuple(params)``: the N_PARAMS values of the parameter array as a tuple of values (loads where it is
+#: called; LLVM drops those of unused values). Why not numba's to_fixed_tuple: it compiles to a function call that
+#: fills and returns all N_PARAMS doubles through memory; in an elastic batch that call cost as much as the SIMD
+#: screen itself (perf, the bench's elastic population). Why an intrinsic (:mod:`fecrk.lanes`): the same tuple
+#: written as a numba-inlined helper took 19 to 26 s of numba's inliner per lane loop.
+_param_tuple = tuple_loader(N_PARAMS)
+
+#: (ea, eb, pa, pb, ka, kb): strain, pressure and bulk modulus at the ends of the EOS table segment that
+#: :func:`fecrk.materials.kcc._eos` takes for the most compacted strain eps_min: the first segment j whose lower
+#: end eps[j + 1] <= eps_min, the last one if none (``_eos_segment(prm, eps_min)``, selects)
+_eos_segment = segment_selector(P_EOS_EPS, N_EOS - 1, ">=", (P_EOS_EPS, P_EOS_P, P_EOS_K))
+
+#: (la, lb, ea, eb): lambda and eta at the ends of the damage table's segment holding lambda: the first segment k
+#: with lam <= lambda[k + 1] (:func:`fecrk.materials.kcc._eta_of_lambda`), (0, 1, 0, 0) beyond the table
+#: (``_damage_segment(prm, lam)``, selects)
+_damage_segment = segment_selector(P_LAM, N_DAMAGE - 1, "<=", (P_LAM, P_ETA), default=(0.0, 1.0, 0.0, 0.0))
 
 
 @numba.njit(cache=True, inline="always")
@@ -117,70 +110,7 @@ def _eos_lanes(prm, eps, eps_min):
     """:func:`fecrk.materials.kcc._eos` with the segment chosen by selects (same arithmetic)."""
     if eps < eps_min:
         eps_min = eps
-    # the first segment j whose lower end eps[j + 1] <= eps_min; the last one if none
-    ea = prm[P_EOS_EPS + N_EOS - 2]
-    eb = prm[P_EOS_EPS + N_EOS - 1]
-    pa = prm[P_EOS_P + N_EOS - 2]
-    pb = prm[P_EOS_P + N_EOS - 1]
-    ka = prm[P_EOS_K + N_EOS - 2]
-    kb = prm[P_EOS_K + N_EOS - 1]
-    # unrolled by hand (j = 7 down to 0): constant table indices, no inner loop in the lane loop
-    hit = eps_min >= prm[P_EOS_EPS + 8]
-    ea = prm[P_EOS_EPS + 7] if hit else ea
-    eb = prm[P_EOS_EPS + 8] if hit else eb
-    pa = prm[P_EOS_P + 7] if hit else pa
-    pb = prm[P_EOS_P + 8] if hit else pb
-    ka = prm[P_EOS_K + 7] if hit else ka
-    kb = prm[P_EOS_K + 8] if hit else kb
-    hit = eps_min >= prm[P_EOS_EPS + 7]
-    ea = prm[P_EOS_EPS + 6] if hit else ea
-    eb = prm[P_EOS_EPS + 7] if hit else eb
-    pa = prm[P_EOS_P + 6] if hit else pa
-    pb = prm[P_EOS_P + 7] if hit else pb
-    ka = prm[P_EOS_K + 6] if hit else ka
-    kb = prm[P_EOS_K + 7] if hit else kb
-    hit = eps_min >= prm[P_EOS_EPS + 6]
-    ea = prm[P_EOS_EPS + 5] if hit else ea
-    eb = prm[P_EOS_EPS + 6] if hit else eb
-    pa = prm[P_EOS_P + 5] if hit else pa
-    pb = prm[P_EOS_P + 6] if hit else pb
-    ka = prm[P_EOS_K + 5] if hit else ka
-    kb = prm[P_EOS_K + 6] if hit else kb
-    hit = eps_min >= prm[P_EOS_EPS + 5]
-    ea = prm[P_EOS_EPS + 4] if hit else ea
-    eb = prm[P_EOS_EPS + 5] if hit else eb
-    pa = prm[P_EOS_P + 4] if hit else pa
-    pb = prm[P_EOS_P + 5] if hit else pb
-    ka = prm[P_EOS_K + 4] if hit else ka
-    kb = prm[P_EOS_K + 5] if hit else kb
-    hit = eps_min >= prm[P_EOS_EPS + 4]
-    ea = prm[P_EOS_EPS + 3] if hit else ea
-    eb = prm[P_EOS_EPS + 4] if hit else eb
-    pa = prm[P_EOS_P + 3] if hit else pa
-    pb = prm[P_EOS_P + 4] if hit else pb
-    ka = prm[P_EOS_K + 3] if hit else ka
-    kb = prm[P_EOS_K + 4] if hit else kb
-    hit = eps_min >= prm[P_EOS_EPS + 3]
-    ea = prm[P_EOS_EPS + 2] if hit else ea
-    eb = prm[P_EOS_EPS + 3] if hit else eb
-    pa = prm[P_EOS_P + 2] if hit else pa
-    pb = prm[P_EOS_P + 3] if hit else pb
-    ka = prm[P_EOS_K + 2] if hit else ka
-    kb = prm[P_EOS_K + 3] if hit else kb
-    hit = eps_min >= prm[P_EOS_EPS + 2]
-    ea = prm[P_EOS_EPS + 1] if hit else ea
-    eb = prm[P_EOS_EPS + 2] if hit else eb
-    pa = prm[P_EOS_P + 1] if hit else pa
-    pb = prm[P_EOS_P + 2] if hit else pb
-    ka = prm[P_EOS_K + 1] if hit else ka
-    kb = prm[P_EOS_K + 2] if hit else kb
-    hit = eps_min >= prm[P_EOS_EPS + 1]
-    ea = prm[P_EOS_EPS + 0] if hit else ea
-    eb = prm[P_EOS_EPS + 1] if hit else eb
-    pa = prm[P_EOS_P + 0] if hit else pa
-    pb = prm[P_EOS_P + 1] if hit else pb
-    ka = prm[P_EOS_K + 0] if hit else ka
-    kb = prm[P_EOS_K + 1] if hit else kb
+    ea, eb, pa, pb, ka, kb = _eos_segment(prm, eps_min)
     t = (eps_min - ea) / (eb - ea)
     p_load = pa + t * (pb - pa)
     t = 1.0 if t > 1.0 else t
@@ -210,72 +140,8 @@ def _eos_first_lanes(prm, eps, eps_min):
 @numba.njit(cache=True, inline="always")
 def _eta_lanes(prm, lam):
     """:func:`fecrk.materials.kcc._eta_of_lambda` with the segment chosen by selects (same arithmetic)."""
-    la = 0.0
-    lb = 1.0
-    ea = 0.0
-    eb = 0.0
-    # unrolled by hand (k = 11 down to 0), as in _eos_lanes
-    hit = lam <= prm[P_LAM + 12]
-    la = prm[P_LAM + 11] if hit else la
-    lb = prm[P_LAM + 12] if hit else lb
-    ea = prm[P_ETA + 11] if hit else ea
-    eb = prm[P_ETA + 12] if hit else eb
-    hit = lam <= prm[P_LAM + 11]
-    la = prm[P_LAM + 10] if hit else la
-    lb = prm[P_LAM + 11] if hit else lb
-    ea = prm[P_ETA + 10] if hit else ea
-    eb = prm[P_ETA + 11] if hit else eb
-    hit = lam <= prm[P_LAM + 10]
-    la = prm[P_LAM + 9] if hit else la
-    lb = prm[P_LAM + 10] if hit else lb
-    ea = prm[P_ETA + 9] if hit else ea
-    eb = prm[P_ETA + 10] if hit else eb
-    hit = lam <= prm[P_LAM + 9]
-    la = prm[P_LAM + 8] if hit else la
-    lb = prm[P_LAM + 9] if hit else lb
-    ea = prm[P_ETA + 8] if hit else ea
-    eb = prm[P_ETA + 9] if hit else eb
-    hit = lam <= prm[P_LAM + 8]
-    la = prm[P_LAM + 7] if hit else la
-    lb = prm[P_LAM + 8] if hit else lb
-    ea = prm[P_ETA + 7] if hit else ea
-    eb = prm[P_ETA + 8] if hit else eb
-    hit = lam <= prm[P_LAM + 7]
-    la = prm[P_LAM + 6] if hit else la
-    lb = prm[P_LAM + 7] if hit else lb
-    ea = prm[P_ETA + 6] if hit else ea
-    eb = prm[P_ETA + 7] if hit else eb
-    hit = lam <= prm[P_LAM + 6]
-    la = prm[P_LAM + 5] if hit else la
-    lb = prm[P_LAM + 6] if hit else lb
-    ea = prm[P_ETA + 5] if hit else ea
-    eb = prm[P_ETA + 6] if hit else eb
-    hit = lam <= prm[P_LAM + 5]
-    la = prm[P_LAM + 4] if hit else la
-    lb = prm[P_LAM + 5] if hit else lb
-    ea = prm[P_ETA + 4] if hit else ea
-    eb = prm[P_ETA + 5] if hit else eb
-    hit = lam <= prm[P_LAM + 4]
-    la = prm[P_LAM + 3] if hit else la
-    lb = prm[P_LAM + 4] if hit else lb
-    ea = prm[P_ETA + 3] if hit else ea
-    eb = prm[P_ETA + 4] if hit else eb
-    hit = lam <= prm[P_LAM + 3]
-    la = prm[P_LAM + 2] if hit else la
-    lb = prm[P_LAM + 3] if hit else lb
-    ea = prm[P_ETA + 2] if hit else ea
-    eb = prm[P_ETA + 3] if hit else eb
-    hit = lam <= prm[P_LAM + 2]
-    la = prm[P_LAM + 1] if hit else la
-    lb = prm[P_LAM + 2] if hit else lb
-    ea = prm[P_ETA + 1] if hit else ea
-    eb = prm[P_ETA + 2] if hit else eb
-    hit = lam <= prm[P_LAM + 1]
-    la = prm[P_LAM + 0] if hit else la
-    lb = prm[P_LAM + 1] if hit else lb
-    ea = prm[P_ETA + 0] if hit else ea
-    eb = prm[P_ETA + 1] if hit else eb
-    inside = lam <= prm[P_LAM + 12]
+    la, lb, ea, eb = _damage_segment(prm, lam)
+    inside = lam <= prm[P_LAM + N_DAMAGE - 1]
     eta = ea + (eb - ea) * (lam - la) / (lb - la) if inside else prm[P_ETA + N_DAMAGE - 1]
     return prm[P_ETA] if lam <= prm[P_LAM] else eta
 
