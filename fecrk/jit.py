@@ -1,5 +1,5 @@
 """numba specifics, here only: calling a compiled kernel every step without numba's per-call type dispatch,
-and the compile options of the SIMD batch loops.
+the compile options of the SIMD batch loops, and a compile-time fix for numba < 0.59's inliner.
 
 numba's dispatcher types every argument of every call. Arrays take a C fast path; a tuple of arrays is
 typed through its fingerprint and a cache lookup, and on numba 0.56 that lookup misses for tuples of
@@ -12,6 +12,40 @@ from then on.
 from __future__ import annotations
 
 import numba
+from numba.core import ir
+
+#: numba versions whose inliner deep-copies every source location (numba issue 9204, fixed in 0.59)
+_LOC_COPY_FIXED_IN = (0, 59)
+
+
+def _numba_version() -> tuple:
+    return tuple(int(x) for x in numba.__version__.split(".")[:2])
+
+
+def share_ir_locations() -> bool:
+    """Make ``copy.deepcopy`` of a numba IR source location (``numba.core.ir.Loc``) return it, on numba < 0.59;
+    returns whether it applied. The machine code does not change; only the compile gets faster.
+
+    Why: a helper marked ``inline="always"`` is inlined by deep-copying its IR statement by statement, and each
+    statement's copy takes the callee's variable scope along, every variable with its ``Loc``; a ``Loc`` that
+    has been printed once holds its whole source file's lines, which are copied too. On numba 0.56 that was 87 %
+    of the cold compile of a uuc run (593 of 685 s, most in ``hex_fe``'s hourglass and rotation helpers,
+    measured with the inliner timed per callee); with this, the same run's inlining took half as long. numba
+    0.59 stopped copying the locations of variables (numba pull request 9245, for issue 9204). A ``Loc`` is
+    never mutated after it is made (its ``lines`` is a cache of the file), so sharing it is safe. Applied on
+    import of this module; the element, material, contact and coupling kernels import it, and the helpers of
+    ``hex_ops`` and ``exact_sum`` are inlined into them."""
+    if _numba_version() >= _LOC_COPY_FIXED_IN:
+        return False
+    ir.Loc.__deepcopy__ = _same_location
+    return True
+
+
+def _same_location(loc, memo):
+    return loc
+
+
+share_ir_locations()
 
 
 def simd_batch(func, cache: bool = True):

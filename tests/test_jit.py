@@ -88,3 +88,23 @@ def test_the_batch_phases_are_compiled_without_nrt():
     for kernel in (hex_fe._kinematics, hex_fe.elastic_batch, hex_fe._forces_batch, hex_fe.hourglass_forces_batch,
                    hex_rk._rows8_kinematics, hex_rk._rows8_forces):
         assert kernel.targetoptions.get("_nrt") is False, kernel.py_func.__name__
+
+
+def test_ir_locations_are_shared_by_deep_copies_on_old_numba_only():
+    import copy
+
+    from numba.core import ir
+
+    from fecrk import jit
+
+    loc = ir.Loc("kernel.py", 12, 3)
+    loc.lines = ["x\n"] * 1000                 # a Loc that was printed holds its file's lines
+    var = ir.Var(ir.Scope(None, loc), "a", loc)
+    copied = copy.deepcopy(var)
+    assert copied is not var and copied.scope is not var.scope and copied.name == "a"
+    if jit._numba_version() < jit._LOC_COPY_FIXED_IN:
+        assert copied.loc is loc
+        assert jit.share_ir_locations()
+    else:
+        assert not jit.share_ir_locations()
+    assert copied.loc == loc
