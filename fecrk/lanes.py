@@ -16,7 +16,8 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-_COMPARE = {"<": "<", "<=": "<=", ">": ">", ">=": ">="}
+#: the ordered float compares a selector can test (llvmlite spells them as Python does)
+_COMPARES = ("<", "<=", ">", ">=")
 
 
 def tuple_loader(n: int):
@@ -54,8 +55,8 @@ def segment_selector(key_offset: int, n_segments: int, compare: str, value_offse
     When no segment passes: the last segment's ends when ``default`` is None, else the values of ``default``
     (a tuple of 2 * len(value_offsets) floats). Compares are ordered (a NaN x passes none), as numba's
     float compares are; the selects run from the last segment to the first, so the first passing one wins."""
-    if compare not in _COMPARE:
-        raise ValueError(f"segment_selector: compare must be one of {sorted(_COMPARE)}, got {compare!r}")
+    if compare not in _COMPARES:
+        raise ValueError(f"segment_selector: compare must be one of {_COMPARES}, got {compare!r}")
     if n_segments < 1:
         raise ValueError(f"segment_selector: n_segments must be >= 1, got {n_segments}")
     n_out = 2 * len(value_offsets)
@@ -87,7 +88,7 @@ def segment_selector(key_offset: int, n_segments: int, compare: str, value_offse
                 acc = [ir.Constant(ir.DoubleType(), float(d)) for d in default]
                 last = n_segments - 1
             for j in range(last, -1, -1):
-                hit = builder.fcmp_ordered(_COMPARE[compare], xv, builder.extract_value(tup, key_offset + j + 1))
+                hit = builder.fcmp_ordered(compare, xv, builder.extract_value(tup, key_offset + j + 1))
                 acc = [builder.select(hit, e, a) for e, a in zip(ends(j), acc)]
             return context.make_tuple(builder, ret, acc)
 

@@ -23,8 +23,9 @@ rows in and out
 before the loop (values, not memory: loads from an array inside a loop that also stores to an array would be
 "unsafe dependent memory operations" to LLVM's vectoriser), and every table lookup is a chain of selects with
 constant indices (an inner loop, or a tuple index that is not a constant, keeps it scalar); both are numba
-intrinsics (:mod:`fecrk.lanes`), which compile in milliseconds where numba-inlined helpers took minutes. Rate effects need the DIF at the trial pressure (a power
-law of the strain rate): such parameter sets take the point-by-point update (:func:`batch_ready`).
+intrinsics (:mod:`fecrk.lanes`), which compile in milliseconds where numba-inlined helpers took minutes. Rate
+effects need the DIF at the trial pressure (a power law of the strain rate): such parameter sets take the
+point-by-point update (:func:`batch_ready`).
 """
 from __future__ import annotations
 
