@@ -14,7 +14,7 @@ from __future__ import annotations
 import numba
 from numba.core import ir
 
-#: numba versions whose inliner deep-copies every source location (numba issue 9204, fixed in 0.59)
+#: the first numba version whose inliner no longer deep-copies variables' source locations (numba issue 9204)
 _LOC_COPY_FIXED_IN = (0, 59)
 
 
